@@ -1,0 +1,108 @@
+"""Calibrated rigs: the in-memory form of a calibration file (``ici_cli.io.calibration``).
+
+Frames: every camera pose of a rig is given relative to the rig's reference camera,
+X_camera = R · X_reference + t (mm). A rig may name further frames the same way (``frames``), e.g. a
+``ground`` frame with x, y on the ground and z up: X_reference = R · X_ground + t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ici_cli.cameras import MultiLineScanCamera, PinholeCamera
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """A rigid transform X_to = R · X_from + t; R (3, 3) orthonormal, t (3,) in mm."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.R, dtype=np.float64)
+        t = np.asarray(self.t, dtype=np.float64).ravel()
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+            raise ValueError(f"R: expected a finite 3x3 matrix, got shape {R.shape}")
+        if np.max(np.abs(R @ R.T - np.eye(3))) > 1e-6 or np.linalg.det(R) < 0:
+            raise ValueError("R: not a rotation matrix (R·Rᵀ ≠ I or det < 0)")
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError("t: expected 3 finite numbers")
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "t", t)
+
+    @staticmethod
+    def identity() -> Pose:
+        return Pose(np.eye(3), np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform points (N, 3)."""
+        return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
+
+    def inverse(self) -> Pose:
+        return Pose(self.R.T, -self.R.T @ self.t)
+
+    def compose(self, other: Pose) -> Pose:
+        """``self ∘ other``: first ``other``, then ``self``."""
+        return Pose(self.R @ other.R, self.R @ other.t + self.t)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Origin of the 'to' frame expressed in the 'from' frame (a camera centre for reference→camera)."""
+        return -self.R.T @ self.t
+
+
+@dataclass(frozen=True, eq=False)
+class Rectification:
+    """The result of rectifying one stereo pair (OpenCV's stereoRectify convention).
+
+    R1, R2 (3, 3) rotate the reference / other camera frame into the rectified frame; P1, P2 (3, 4) are
+    the rectified projection matrices; Q (4, 4) maps (x, y, disparity, 1) to homogeneous 3-D points in
+    the rectified reference frame; ``image_size`` (width, height) of the rectified images.
+    ``transposed`` is True for a vertical pair stored so that matching sees a horizontal problem.
+    """
+
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+    image_size: tuple[int, int]
+    transposed: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class StereoPair:
+    """Two cameras of a rig matched together; ``reference`` is the left (or top) image."""
+
+    reference: str
+    other: str
+    rectification: Rectification | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """N pinhole cameras with poses relative to the reference camera, named pairs and frames."""
+
+    reference: str
+    poses: dict[str, Pose]
+    pairs: dict[str, StereoPair] = field(default_factory=dict)
+    frames: dict[str, Pose] = field(default_factory=dict)
+
+    def baseline_mm(self, pair: str) -> float:
+        """Distance between the two camera centres of a named pair, mm."""
+        p = self.pairs[pair]
+        return float(np.linalg.norm(self.poses[p.reference].centre - self.poses[p.other].centre))
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Everything one calibration file holds."""
+
+    cameras: dict[str, PinholeCamera] = field(default_factory=dict)
+    rigs: dict[str, Rig] = field(default_factory=dict)
+    line_scan_cameras: dict[str, MultiLineScanCamera] = field(default_factory=dict)
+    #: free-form provenance (how it was made, residuals); written back unchanged
+    info: dict = field(default_factory=dict)

@@ -1,0 +1,112 @@
+"""Calibration boards: a checkerboard mesh in varied poses, rendered into every camera of a rig."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ici_cli.rig import Pose
+from ici_cli.simulate.render import Material, Scene, quad, render_pinhole, to_uint8
+
+
+@dataclass(frozen=True)
+class Checkerboard:
+    """A printed checkerboard: ``inner_corners`` (columns, rows) as OpenCV counts them, squares in mm.
+
+    Board frame: x along the columns, y along the rows, z into the board (so z = 0 is the printed
+    face); the first inner corner is at (square_mm, square_mm); a white margin of one square surrounds
+    the (columns + 1) × (rows + 1) squares.
+    """
+
+    inner_corners: tuple[int, int] = (9, 6)
+    square_mm: float = 30.0
+
+    @property
+    def squares(self) -> tuple[int, int]:
+        return self.inner_corners[0] + 1, self.inner_corners[1] + 1
+
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        """Printed size including the margin."""
+        return (self.squares[0] + 2) * self.square_mm, (self.squares[1] + 2) * self.square_mm
+
+    def corners(self) -> np.ndarray:
+        """Inner corners in the board frame (N, 3), OpenCV's order (row by row), mm."""
+        cols, rows = self.inner_corners
+        yy, xx = np.mgrid[1 : rows + 1, 1 : cols + 1]
+        return np.stack([xx.ravel(), yy.ravel(), np.zeros(cols * rows)], axis=1) * self.square_mm
+
+    def to_dict(self) -> dict:
+        return {"type": "chessboard", "inner_corners": list(self.inner_corners), "square_mm": self.square_mm}
+
+    def add_to(self, scene: Scene, world_from_board: Pose) -> int:
+        """Add the board (with margin) to a scene at a pose; returns its geometry id."""
+        w, h = self.size_mm
+        m = self.square_mm
+        corners = np.array([[-m, -m, 0], [w - m, -m, 0], [w - m, h - m, 0], [-m, h - m, 0]])
+        vertices, faces = quad(world_from_board.apply(corners))
+        material = Material(albedo=0.9, contrast=0.0, pattern="checker", feature_mm=m / 4,
+                            local_from_world=world_from_board.inverse(), square_mm=m,
+                            squares=self.squares)
+        return scene.add(vertices, faces, material)
+
+
+def rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
+    """Rotation matrix R = Rz · Ry · Rx from angles in degrees."""
+    rx, ry, rz = np.radians([rx_deg, ry_deg, rz_deg])
+    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def board_poses(rng: np.random.Generator, board: Checkerboard, *, count: int, distance_mm: tuple[float, float],
+                look_at: np.ndarray, tilt_deg: float = 30.0, spread_mm: float = 0.0) -> list[Pose]:
+    """Varied board poses (world_from_board) facing the camera at the world origin.
+
+    The board centre lies near ``look_at`` scaled to a random distance, shifted by up to ``spread_mm``;
+    tilts up to ``tilt_deg`` about x and y and any small in-plane turn make the poses informative for
+    calibration (not all parallel to the sensor).
+    """
+    poses = []
+    w, h = board.size_mm
+    m = board.square_mm
+    centre_local = np.array([w / 2 - m, h / 2 - m, 0.0])
+    direction = np.asarray(look_at, float) / np.linalg.norm(look_at)
+    for _ in range(count):
+        distance = rng.uniform(*distance_mm)
+        centre = direction * distance + rng.uniform(-spread_mm, spread_mm, 3) * np.array([1, 1, 0.3])
+        R = rotation(rng.uniform(-tilt_deg, tilt_deg), rng.uniform(-tilt_deg, tilt_deg), rng.uniform(-15, 15))
+        poses.append(Pose(R, centre - R @ centre_local))
+    return poses
+
+
+def render_board_views(board: Checkerboard, poses: list[Pose], cameras: dict, camera_poses: dict[str, Pose],
+                       rng: np.random.Generator, *, noise: float, seed: int, samples: int = 2,
+                       folder: str = "calibration_images") -> dict[str, np.ndarray]:
+    """Render each board pose into each camera; returns images keyed ``folder/CAMERA_NN.png``.
+
+    ``camera_poses`` are camera_from_world; the board is rendered alone in front of a dim background
+    so that the detector sees what a real calibration capture shows.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    def render_one(index: int) -> dict[str, np.ndarray]:
+        scene = Scene(seed=seed + index)
+        board.add_to(scene, poses[index])
+        backdrop_z = 4000.0
+        scene.add(*quad([[-1e4, -1e4, backdrop_z], [1e4, -1e4, backdrop_z], [1e4, 1e4, backdrop_z],
+                         [-1e4, 1e4, backdrop_z]]), Material(albedo=0.25, contrast=0.0))
+        return {name: render_pinhole(scene, camera, camera_poses[name], samples=samples, with_depth=False)[0]
+                for name, camera in cameras.items()}
+
+    # Open3D and most NumPy kernels release the GIL: two threads use both cores
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        radiances = list(pool.map(render_one, range(len(poses))))
+    images = {}
+    for index, per_camera in enumerate(radiances):  # noise drawn in a fixed order: reproducible
+        for name, radiance in per_camera.items():
+            images[f"{folder}/{name}_{index + 1:02d}.png"] = to_uint8(radiance, rng, noise=noise)
+    return images
