@@ -39,11 +39,14 @@ class OrthogonalParameters:
     samples: int = 2
 
 
-def orthogonal_scene(seed: int) -> tuple[Scene, set[int], set[int]]:
-    """Textured wall and ground; uniform power lines, rails (horizontal) and fence posts (vertical)."""
+def orthogonal_scene(seed: int, texture_scale: float = 1.0) -> tuple[Scene, set[int], set[int]]:
+    """Textured wall and ground; uniform power lines, rails (horizontal) and fence posts (vertical).
+
+    ``texture_scale`` enlarges the texture for low-resolution cameras so it stays band-limited.
+    """
     rng = np.random.default_rng(seed + 202)
     scene = Scene(seed=seed, light_direction=np.array([0.2, 0.5, 1.0]))
-    tex = dict(contrast=0.5, feature_mm=9.0)
+    tex = dict(contrast=0.5, feature_mm=18.0 * texture_scale)  # ~2 px at the wall
     scene.add(*quad([[-6000, -4000, 5000], [6000, -4000, 5000], [6000, 700, 5000], [-6000, 700, 5000]]),
               Material(albedo=0.55, **tex))
     scene.add(*quad([[-6000, 700, 800], [6000, 700, 800], [6000, 700, 5000], [-6000, 700, 5000]]),
@@ -81,7 +84,8 @@ def simulate_orthogonal(p: OrthogonalParameters) -> Sample:
                                    "vertical": StereoPair("reference", "bottom")})
     calibration = Calibration(cameras, {"orthogonal": rig}, {},
                               {"source": "ici simulate orthogonal (true parameters)", "seed": p.seed})
-    scene, horizontal, vertical = orthogonal_scene(p.seed)
+    # texture features stay ~2 px wide whatever the resolution (default: 500 px focal length)
+    scene, horizontal, vertical = orthogonal_scene(p.seed, max(1.0, 500.0 / p.focal_px))
     sample = Sample("orthogonal", calibration)
     depths, hits = {}, {}
     for name in cameras:

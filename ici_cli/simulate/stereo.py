@@ -72,11 +72,14 @@ def non_occluded(disparity_ref: np.ndarray, disparity_other: np.ndarray, *, tole
     return ok & (best < tolerance)
 
 
-def stereo_scene(seed: int) -> Scene:
-    """Back wall, floor, boxes, a cylinder and a slanted panel in the left camera's frame (mm)."""
+def stereo_scene(seed: int, texture_scale: float = 1.0) -> Scene:
+    """Back wall, floor, boxes, a cylinder and a slanted panel in the left camera's frame (mm).
+
+    ``texture_scale`` enlarges the texture for low-resolution cameras so it stays band-limited.
+    """
     rng = np.random.default_rng(seed + 101)
     scene = Scene(seed=seed)
-    tex = dict(contrast=0.45, feature_mm=7.0)
+    tex = dict(contrast=0.45, feature_mm=10.0 * texture_scale)  # ~2 px at the wall
     scene.add(*quad([[-4000, -3000, 3000], [4000, -3000, 3000], [4000, 900, 3000], [-4000, 900, 3000]]),
               Material(albedo=0.55, **tex))
     scene.add(*quad([[-4000, 900, 600], [4000, 900, 600], [4000, 900, 3000], [-4000, 900, 3000]]),
@@ -151,7 +154,7 @@ def simulate_stereo(p: StereoParameters) -> Sample:
     rig = Rig("left", poses, {"main": StereoPair("left", "right")})
     calibration = Calibration({"left": left, "right": right}, {"stereo": rig}, {},
                               {"source": "ici simulate stereo (true parameters)", "seed": p.seed})
-    scene = stereo_scene(p.seed)
+    scene = stereo_scene(p.seed, max(1.0, 600.0 / p.focal_px))  # features ~2 px at any resolution
     sample = Sample("stereo", calibration)
     for name, camera in (("left", left), ("right", right)):
         radiance, depth = render_pinhole(scene, camera, poses[name], samples=p.samples)

@@ -1,0 +1,3 @@
+from ici_cli.cli.main import main
+
+main()

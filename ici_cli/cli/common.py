@@ -1,0 +1,68 @@
+"""What every command shares: the --overwrite option, reporting, and running into an output folder."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import click
+
+log = logging.getLogger("ici_cli")
+
+_SOURCES = {"COMMANDLINE": "command line", "ENVIRONMENT": "environment", "DEFAULT_MAP": "config file",
+            "DEFAULT": "default", "PROMPT": "prompt"}
+
+overwrite_option = click.option("--overwrite", is_flag=True,
+                                help="Replace an existing output (it is kept until the new one is complete).")
+
+
+def settings(ctx: click.Context):
+    from ici_cli.cli.main import Settings
+
+    return ctx.find_object(Settings) or Settings()
+
+
+def parameter_sources(ctx: click.Context) -> dict[str, str]:
+    """Where each parameter's value came from (for the manifest)."""
+    sources = {}
+    for name in ctx.params:
+        source = ctx.get_parameter_source(name)
+        sources[name] = _SOURCES.get(source.name, source.name.lower()) if source else "default"
+    return sources
+
+
+def emit(ctx: click.Context, summary: dict, lines: list[str]) -> None:
+    """Print the result: the JSON summary with --json, else the human-readable lines (stdout)."""
+    if settings(ctx).json:
+        click.echo(json.dumps({"ok": True, **summary}, default=str))
+    else:
+        for line in lines:
+            click.echo(line)
+
+
+def run_into_folder(ctx: click.Context, *, outdir: Path, overwrite: bool, parameters: dict,
+                    inputs: list[Path], work: Callable) -> dict:
+    """Run ``work(out, manifest) -> results`` into a staged output folder with its manifest.
+
+    A folder whose manifest has the same job hash (parameters + input contents) and intact outputs
+    is skipped; an existing different folder is refused unless ``overwrite``. Returns the summary:
+    ``{"status": "done"|"skipped", "output": ..., "results": ..., "timings_s": ...}``.
+    """
+    from ici_cli.io.atomic import OutputFolder
+    from ici_cli.io.manifest import Manifest, is_up_to_date, read_manifest
+
+    command = " ".join(ctx.command_path.split()[1:])
+    manifest = Manifest(command=command, parameters=parameters, parameter_sources=parameter_sources(ctx))
+    manifest.add_inputs(inputs)
+    if is_up_to_date(outdir, manifest.job_hash):
+        previous = read_manifest(outdir) or {}
+        log.info("%s is up to date (same inputs and parameters); skipped", outdir)
+        return {"status": "skipped", "output": str(outdir), "results": previous.get("results", {}),
+                "timings_s": {}}
+    with OutputFolder(outdir, overwrite=overwrite) as out:
+        results = work(out, manifest)
+        manifest.results = results
+        manifest.write(out.staging, out.files())
+    return {"status": "done", "output": str(outdir), "results": results, "timings_s": manifest.timings_s}

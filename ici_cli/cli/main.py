@@ -1,0 +1,193 @@
+"""``ici``: the command group, global options, configuration files and error handling."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+
+from ici_cli import __version__
+from ici_cli.errors import ExitCode, IciError
+
+#: subcommand name -> "module:attribute"; modules are imported only when the command is used
+COMMANDS = {
+    "simulate": ("ici_cli.cli.simulate:simulate", "Render a sample capture with ground truth."),
+    "inspect": ("ici_cli.cli.inspect:inspect", "Check datasets and outputs and print what they hold."),
+    "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
+}
+
+log = logging.getLogger("ici_cli")
+
+
+@dataclass
+class Settings:
+    """Global options, available to every command as ``ctx.obj``."""
+
+    json: bool = False
+    debug: bool = False
+    verbosity: int = 0
+    config: Path | None = None
+
+
+def _load_config(ctx: click.Context, _param: click.Parameter, value: str | None) -> str | None:
+    """Read a TOML config (one table per subcommand) into click's default_map."""
+    if not value:
+        return value
+    import tomllib
+
+    path = Path(value)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise click.BadParameter(f"{path}: no such file", param_hint="--config") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise click.BadParameter(f"{path}: cannot read ({exc})", param_hint="--config") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise click.BadParameter(f"{path}: not valid TOML ({exc})", param_hint="--config") from None
+    for name, table in data.items():
+        if name not in COMMANDS or not isinstance(table, dict):
+            raise click.BadParameter(f"{path}: [{name}] is not a table of an ici command "
+                                     f"(known: {', '.join(sorted(COMMANDS))})", param_hint="--config")
+    ctx.default_map = {**(ctx.default_map or {}), **_normalise_keys(data)}
+    ctx.meta["ici.config_path"] = path
+    return value
+
+
+def _normalise_keys(table: dict) -> dict:
+    """Config keys may be spelled like options (``max-disparity``) or parameters (``max_disparity``)."""
+    return {k.replace("-", "_"): (_normalise_keys(v) if isinstance(v, dict) else v) for k, v in table.items()}
+
+
+def check_config_table(ctx: click.Context, command: click.Command) -> None:
+    """Refuse keys in a command's config table that name no option (typos would be silently ignored)."""
+    table = ctx.default_map or {}
+    names = {p.name for p in command.params}
+    unknown = []
+    for key, value in table.items():
+        if isinstance(command, click.Group) and isinstance(value, dict):
+            continue  # a table of a sub-subcommand, checked when that one runs
+        if key not in names:
+            unknown.append(key)
+    if unknown:
+        path = ctx.find_root().meta.get("ici.config_path", "config")
+        table_name = ".".join(ctx.command_path.split()[1:])
+        raise click.BadParameter(f"{path}: [{table_name}] has no option {', '.join(sorted(unknown))}",
+                                 param_hint="--config")
+
+
+def report_error(ctx: click.Context, error: BaseException, code: int) -> None:
+    """One line on stderr (and a JSON object on stdout with --json)."""
+    message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    click.echo(f"ici: error: {message}", err=True)
+    settings = ctx.find_object(Settings)
+    if settings is not None and settings.json:
+        click.echo(json.dumps({"ok": False, "error": message, "exit_code": code}))
+
+
+class IciGroup(click.Group):
+    """A group whose subcommands load on first use and whose errors become one line + exit code."""
+
+    def __init__(self, *args, commands_table: dict | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.lazy = commands_table or {}
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(self.lazy) | set(self.commands))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in self.commands:
+            return self.commands[name]
+        if name not in self.lazy:
+            return None
+        module_name, attribute = self.lazy[name][0].split(":")
+        command = getattr(importlib.import_module(module_name), attribute)
+        self.commands[name] = command
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        # short help from the table: listing the commands must not import them
+        rows = [(name, self.lazy[name][1]) for name in self.list_commands(ctx) if name in self.lazy]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except IciError as error:
+            if _debug(ctx):
+                raise
+            report_error(ctx, error, int(error.exit_code))
+            ctx.exit(int(error.exit_code))
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except KeyboardInterrupt:
+            click.echo("ici: interrupted", err=True)
+            ctx.exit(130)
+        except MemoryError as error:
+            if _debug(ctx):
+                raise
+            report_error(ctx, MemoryError(f"out of memory ({error}); lower --max-memory or the image size"), 1)
+            ctx.exit(int(ExitCode.PROCESSING_FAILED))
+        except Exception as error:  # an internal error: still one line, the traceback only with --debug
+            if _debug(ctx):
+                raise
+            report_error(ctx, RuntimeError(f"internal error: {type(error).__name__}: {error} "
+                                           "(run with --debug for the traceback)"), 1)
+            ctx.exit(int(ExitCode.PROCESSING_FAILED))
+
+
+def _debug(ctx: click.Context) -> bool:
+    settings = ctx.find_object(Settings)
+    return bool(settings and settings.debug)
+
+
+def configure_logging(verbosity: int) -> None:
+    """-q → errors only, default → warnings, -v → info, -vv → debug; always on stderr."""
+    level = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(verbosity, logging.DEBUG)
+    if verbosity < -1:
+        level = logging.CRITICAL
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("ici: %(levelname)s: %(message)s"))
+    log.handlers[:] = [handler]
+    log.setLevel(level)
+    log.propagate = False
+
+
+@click.group(cls=IciGroup, commands_table=COMMANDS, context_settings={"auto_envvar_prefix": "ICI",
+                                                                      "help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="ici")
+@click.option("-v", "--verbose", count=True, help="More log output on stderr (-vv for debug).")
+@click.option("-q", "--quiet", count=True, help="Less log output; no progress bars.")
+@click.option("--json", "json_output", is_flag=True, help="Print one machine-readable JSON summary on stdout.")
+@click.option("--config", type=click.Path(dir_okay=False), callback=_load_config, is_eager=True,
+              expose_value=True, help="TOML file with one table of option defaults per subcommand.")
+@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config: str | None, debug: bool) -> None:
+    """Calibrated 3-D measurements from inspection cameras.
+
+    Steps chain through folders on disk: simulate → calibrate → rectify → match → fuse →
+    export-pointcloud, plus vacancy. Option precedence: command line > ICI_* environment variables
+    (ICI_<COMMAND>_<OPTION>, e.g. ICI_SIMULATE_ICI_SEED) > --config file > built-in default.
+
+    Exit codes: 0 success, 1 processing failure, 2 usage or input error, 3 no input matched,
+    4 partial failure of a batch.
+    """
+    ctx.obj = Settings(json=json_output, debug=debug, verbosity=verbose - quiet,
+                       config=Path(config) if config else None)
+    configure_logging(verbose - quiet)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli.main(prog_name="ici")
+
+
+if __name__ == "__main__":
+    main()

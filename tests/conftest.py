@@ -1,0 +1,33 @@
+"""Shared fixtures: the public datasets in ../shared/data (skipped when absent) and small simulated samples."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("ICI_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def shared_dataset(name: str) -> Path:
+    """Path of a dataset under ../shared/data, or skip the test with the reason."""
+    path = SHARED_DATA / name
+    if not path.is_dir():
+        pytest.skip(f"shared dataset {name!r} not found at {path} (set ICI_SHARED_DATA to its folder)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def small_stereo():
+    from ici_cli.simulate import simulate
+
+    return simulate("stereo", width=320, height=240, focal_px=300.0, boards=0)
+
+
+@pytest.fixture(scope="session")
+def small_orthogonal():
+    from ici_cli.simulate import simulate
+
+    return simulate("orthogonal", width=256, height=192, focal_px=250.0, boards=0)

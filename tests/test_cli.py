@@ -1,0 +1,135 @@
+"""The command line through click's CliRunner: exit codes, messages, config precedence, manifests."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from ici_cli.cli.main import COMMANDS, cli
+
+SMALL = ["--width", "128", "--height", "96", "--focal-px", "120", "--boards", "0", "--samples", "1"]
+
+
+def run(*args, env=None):
+    return CliRunner().invoke(cli, list(args), env=env)
+
+
+def test_help_lists_every_subcommand_without_importing_numpy():
+    code = ("import sys; from click.testing import CliRunner; from ici_cli.cli.main import cli; "
+            "r = CliRunner().invoke(cli, ['--help']); assert r.exit_code == 0, r.output; "
+            "print(r.output); assert 'numpy' not in sys.modules and 'cv2' not in sys.modules")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    for name in COMMANDS:
+        assert name in result.stdout
+
+
+def test_version():
+    from ici_cli import __version__
+
+    result = run("--version")
+    assert result.exit_code == 0 and __version__ in result.output
+
+
+def test_simulate_writes_manifest_and_skips_unchanged_rerun(tmp_path):
+    out = tmp_path / "orth"
+    first = run("--json", "simulate", "orthogonal", str(out), *SMALL)
+    assert first.exit_code == 0, first.output
+    summary = json.loads(first.output)
+    assert summary["ok"] and summary["status"] == "done"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["command"] == "simulate orthogonal"
+    assert manifest["parameters"]["width"] == 128
+    assert manifest["parameter_sources"]["width"] == "command line"
+    assert manifest["parameter_sources"]["seed"] == "default"
+    assert "calibration.json" in manifest["outputs"] and "render" in manifest["timings_s"]
+    assert {"numpy", "python"} <= set(manifest["libraries"])
+    second = run("--json", "simulate", "orthogonal", str(out), *SMALL)
+    assert second.exit_code == 0 and json.loads(second.output)["status"] == "skipped"
+
+
+def test_existing_output_is_refused_with_exit_code_2(tmp_path):
+    out = tmp_path / "orth"
+    assert run("simulate", "orthogonal", str(out), *SMALL).exit_code == 0
+    result = run("simulate", "orthogonal", str(out), *SMALL, "--seed", "1")
+    assert result.exit_code == 2
+    assert "exists; pass --overwrite" in result.output and "Traceback" not in result.output
+    assert run("simulate", "orthogonal", str(out), *SMALL, "--seed", "1", "--overwrite").exit_code == 0
+    assert json.loads((out / "manifest.json").read_text())["parameters"]["seed"] == 1
+
+
+def test_config_file_and_environment_precedence(tmp_path):
+    config = tmp_path / "ici.toml"
+    config.write_text("[simulate.orthogonal]\nseed = 5\nwidth = 112\nnoise = 0.5\n")
+    out = tmp_path / "orth"
+    env = {"ICI_SIMULATE_ORTHOGONAL_WIDTH": "120"}
+    args = ["--config", str(config), "simulate", "orthogonal", str(out), "--height", "96", "--focal-px", "120",
+            "--boards", "0", "--samples", "1", "--noise", "2.0"]
+    result = run(*args, env=env)
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    # command line > environment > config file > default
+    assert manifest["parameters"]["noise"] == 2.0 and manifest["parameter_sources"]["noise"] == "command line"
+    assert manifest["parameters"]["width"] == 120 and manifest["parameter_sources"]["width"] == "environment"
+    assert manifest["parameters"]["seed"] == 5 and manifest["parameter_sources"]["seed"] == "config file"
+    assert manifest["parameter_sources"]["baseline_mm"] == "default"
+
+
+def test_config_with_unknown_key_or_table_is_a_usage_error(tmp_path):
+    config = tmp_path / "ici.toml"
+    config.write_text("[simulate.orthogonal]\nsede = 5\n")
+    result = run("--config", str(config), "simulate", "orthogonal", str(tmp_path / "o"), *SMALL)
+    assert result.exit_code == 2 and "has no option sede" in result.output
+    config.write_text("[simulte]\nseed = 5\n")
+    result = run("--config", str(config), "simulate", "orthogonal", str(tmp_path / "o"))
+    assert result.exit_code == 2 and "[simulte] is not a table" in result.output
+    config.write_text("not = [toml")
+    result = run("--config", str(config), "simulate", "orthogonal", str(tmp_path / "o"))
+    assert result.exit_code == 2 and "not valid TOML" in result.output
+
+
+def test_unknown_option_is_a_usage_error():
+    result = run("simulate", "stereo", "x", "--baseline", "3")
+    assert result.exit_code == 2 and "No such option" in result.output
+
+
+def test_inspect_reports_and_detects_a_changed_output(tmp_path):
+    out = tmp_path / "orth"
+    assert run("simulate", "orthogonal", str(out), *SMALL).exit_code == 0
+    result = run("--json", "inspect", str(out))
+    assert result.exit_code == 0, result.output
+    facts = json.loads(result.output)["folders"][0]
+    assert facts["manifest"]["changed"] == []
+    assert facts["checks"]["horizontal pair"]["median_abs_grey"] < 2.0
+    (out / "right.png").write_bytes((out / "bottom.png").read_bytes())
+    result = run("inspect", str(out))
+    assert result.exit_code == 2
+    assert "right.png: differs from its manifest" in result.output
+
+
+def test_inspect_names_an_unreadable_file(tmp_path):
+    out = tmp_path / "orth"
+    assert run("simulate", "orthogonal", str(out), *SMALL).exit_code == 0
+    (out / "reference.png").write_text("not an image")
+    result = run("inspect", str(out))
+    assert result.exit_code == 2
+    assert "reference.png: not a readable image" in result.output
+
+
+def test_json_error_output(tmp_path):
+    bad = tmp_path / "calibration.json"
+    bad.write_text('{"format": "ici-calibration", "version": 1, "cameras": {"a": {"K": 1}}}')
+    result = run("--json", "inspect", str(tmp_path))
+    assert result.exit_code == 2
+    document = json.loads(result.stdout.strip().splitlines()[-1])
+    assert document["ok"] is False and "cameras.a.K" in document["error"]
+
+
+@pytest.mark.parametrize("shell", ["bash", "zsh", "fish"])
+def test_completion_script(shell):
+    result = run("completion", shell)
+    assert result.exit_code == 0 and "_ICI_COMPLETE" in result.output
