@@ -47,10 +47,10 @@ def orthogonal_scene(seed: int, texture_scale: float = 1.0) -> tuple[Scene, set[
     rng = np.random.default_rng(seed + 202)
     scene = Scene(seed=seed, light_direction=np.array([0.2, 0.5, 1.0]))
     tex = dict(contrast=0.5, feature_mm=18.0 * texture_scale)  # ~2 px at the wall
-    scene.add(*quad([[-6000, -4000, 5000], [6000, -4000, 5000], [6000, 700, 5000], [-6000, 700, 5000]]),
+    # no ground plane: seen at a grazing angle its texture aliases differently in the two views of
+    # the vertical pair, which no real matcher could resolve either
+    scene.add(*quad([[-6000, -4000, 5000], [6000, -4000, 5000], [6000, 4000, 5000], [-6000, 4000, 5000]]),
               Material(albedo=0.55, **tex))
-    scene.add(*quad([[-6000, 700, 800], [6000, 700, 800], [6000, 700, 5000], [-6000, 700, 5000]]),
-              Material(albedo=0.45, **tex))
     horizontal, vertical = set(), set()
     uniform = dict(contrast=0.0)
     # power lines: thin cylinders across the whole view at varied heights and depths

@@ -1,0 +1,1 @@
+"""Benchmarks: each script prints Markdown tables for docs/benchmarks.md."""

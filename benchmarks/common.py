@@ -1,0 +1,42 @@
+"""Helpers for the benchmarks: run a function in a fresh process and measure time and peak memory."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import resource
+import time
+from collections.abc import Callable
+
+
+def _child(queue, function, args, kwargs):
+    start = time.perf_counter()
+    result = function(*args, **kwargs)
+    elapsed = time.perf_counter() - start
+    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+    queue.put((elapsed, peak_mib, result))
+
+
+def measure(function: Callable, *args, **kwargs) -> tuple[float, float, object]:
+    """(seconds, peak resident memory in MiB, result) of ``function(*args)`` in its own process.
+
+    A fresh process per measurement, so that the peak is this call's and nothing is cached.
+    """
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    process = ctx.Process(target=_child, args=(queue, function, args, kwargs))
+    process.start()
+    elapsed, peak, result = queue.get()
+    process.join()
+    return elapsed, peak, result
+
+
+def table(headers: list[str], rows: list[list]) -> str:
+    """A Markdown table."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def dump(name: str, payload: dict) -> None:
+    print(f"<!-- {name}: {json.dumps(payload)} -->")
