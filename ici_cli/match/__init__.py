@@ -1,0 +1,129 @@
+"""Stereo and multi-view matching: cost → semi-global aggregation → disparity, behind one registry.
+
+Conventions: the reference is the left image; a label j stands for disparity d_j = d_min + j·step px
+with x_other = x_reference − d_j. Outputs are (H, W) maps: disparity in px (float32, NaN = invalid),
+``valid`` (passed the checks before hole filling), ``score`` (our matching cost at the chosen
+disparity, 0 = perfect match … 1 = no evidence) and ``confidence`` (0..1, 0 where invalid).
+A vertical pair is matched by transposing both images (``transpose=True``), see docs/matching.md.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GIB = 1 << 30
+
+
+@dataclass(frozen=True)
+class MatchParameters:
+    """Every option of the matcher (px for disparities, cost units 0..127 for P1/P2)."""
+
+    min_disparity: float = 0.0
+    max_disparity: float = 63.0  # inclusive
+    disparity_step: float = 1.0
+    # defaults: one set tuned on Middlebury v2 for all scenes (docs/benchmarks.md)
+    cost: str = "ad_census"
+    census_window: tuple[int, int] = (9, 7)
+    cost_window: int = 1  # box-average the costs over this odd window before SGM (1 = off)
+    paths: int = 8
+    p1: int = 50
+    p2: int = 120
+    p2_gamma: float = 40.0  # grey levels; 0 = constant P2
+    subpixel: bool = True
+    lr_check: float = 1.0  # max left-right difference in labels; negative = off
+    uniqueness: float = 0.0  # % the second best must exceed the best by; 0 = off
+    speckle_size: int = 100
+    speckle_range: float = 2.0  # px
+    median: int = 5
+    fill: bool = True
+    max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
+    strip_overlap: int = 48  # rows of context above and below each strip
+    opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
+    block_size: int = 5  # opencv backend
+
+    @property
+    def labels(self) -> np.ndarray:
+        """Disparities (px) of the labels, shape (D,)."""
+        count = int(np.floor((self.max_disparity - self.min_disparity) / self.disparity_step + 1e-9)) + 1
+        return self.min_disparity + self.disparity_step * np.arange(count)
+
+
+@dataclass
+class MatchResult:
+    """Maps of the reference image, each (H, W)."""
+
+    disparity: np.ndarray
+    valid: np.ndarray
+    score: np.ndarray
+    confidence: np.ndarray
+    timings_s: dict = field(default_factory=dict)
+    strips: int = 1
+
+
+#: name -> function(reference, other, params) -> MatchResult
+BACKENDS: dict[str, Callable] = {}
+
+
+def register_backend(name: str):
+    def decorate(function: Callable) -> Callable:
+        BACKENDS[name] = function
+        return function
+
+    return decorate
+
+
+def check_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> None:
+    """Raise ValueError (one line) for inputs no matcher can use."""
+    for name, image in (("reference", reference), ("other", other)):
+        if image.size == 0:
+            raise ValueError(f"the {name} image is empty")
+        if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+            raise ValueError(f"the {name} image must be (H, W) grey or (H, W, 3) colour, got shape {image.shape}")
+        if np.issubdtype(image.dtype, np.floating) and not np.all(np.isfinite(image)):
+            raise ValueError(f"the {name} image contains NaN or infinity")
+    if reference.shape[:2] != other.shape[:2]:
+        raise ValueError(f"image sizes differ: {reference.shape[1]}x{reference.shape[0]} and "
+                         f"{other.shape[1]}x{other.shape[0]}")
+    if params.max_disparity < params.min_disparity:
+        raise ValueError(f"max disparity {params.max_disparity} is below min disparity {params.min_disparity}")
+    if params.disparity_step <= 0:
+        raise ValueError(f"disparity step must be positive, got {params.disparity_step}")
+    width = reference.shape[1]
+    if max(abs(params.min_disparity), abs(params.max_disparity)) >= width:
+        raise ValueError(f"disparity range {params.min_disparity:g}..{params.max_disparity:g} is wider than "
+                         f"the image ({width} px)")
+
+
+def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters = MatchParameters(), *,
+               backend: str = "numpy", transpose: bool = False) -> MatchResult:
+    """Match a rectified pair; ``transpose`` matches a vertical pair (other camera below the reference).
+
+    Returns maps in the orientation of the input images.
+    """
+    load_backends()
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
+    if transpose:
+        reference, other = _transpose(reference), _transpose(other)
+    check_pair(reference, other, params)
+    start = time.perf_counter()
+    result = BACKENDS[backend](reference, other, params)
+    result.timings_s["match"] = round(time.perf_counter() - start, 4)
+    if transpose:
+        for name in ("disparity", "valid", "score", "confidence"):
+            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
+    return result
+
+
+def _transpose(image: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.swapaxes(image, 0, 1))
+
+
+def load_backends() -> dict[str, Callable]:
+    from ici_cli.match import numpy_backend, opencv_backend  # noqa: F401  (they register themselves)
+
+    return BACKENDS

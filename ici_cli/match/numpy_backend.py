@@ -1,0 +1,141 @@
+"""The NumPy backend: census or AD-census costs, SGM over 4/8/16 paths, checks and hole filling.
+
+Images whose volumes exceed ``max_memory`` are matched in horizontal strips with ``strip_overlap``
+rows of context on each side; rows are taken from the strip in whose interior they lie.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ici_cli.match import MatchParameters, MatchResult, register_backend
+from ici_cli.match.costs import COST_MAX, COSTS
+from ici_cli.match.refine import (
+    fill_holes,
+    left_right_consistent,
+    median_filter,
+    remove_speckles,
+    second_best,
+    subpixel,
+)
+from ici_cli.match.sgm import SgmPenalties, aggregate
+
+#: bytes per volume cell while matching: costs (1) + their transposed copy (1) + sum (2) + column sums (2)
+BYTES_PER_CELL = 6
+
+
+def grey(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image, np.float32)
+    return image @ np.array([0.299, 0.587, 0.114], np.float32) if image.ndim == 3 else image
+
+
+def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameters, *,
+                baseline: float = 1.0) -> np.ndarray:
+    """The (H, D, W) uint8 cost volume of the pair for the parameters' labels."""
+    if params.cost not in COSTS:
+        raise ValueError(f"unknown cost {params.cost!r} (known: {', '.join(sorted(COSTS))})")
+    labels = params.labels
+    h, w = reference.shape[:2]
+    volume = np.empty((h, labels.size, w), np.uint8)
+    # the cost functions fill (H, W, D)-indexed views: hand them the transposed view of our layout
+    COSTS[params.cost](reference, other, labels, window=tuple(params.census_window), baseline=baseline,
+                       out=volume.transpose(0, 2, 1))
+    if params.cost_window > 1:
+        box_filter_labels(volume, params.cost_window)
+    return volume
+
+
+def box_filter_labels(volume: np.ndarray, size: int) -> None:
+    """Average every label plane of an (H, D, W) uint8 volume over size × size, in place."""
+    import cv2
+
+    plane = np.empty((volume.shape[0], volume.shape[2]), np.uint8)
+    for j in range(volume.shape[1]):
+        np.copyto(plane, volume[:, j, :])
+        volume[:, j, :] = cv2.blur(plane, (size, size), borderType=cv2.BORDER_REPLICATE)
+
+
+def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, params: MatchParameters,
+                            timings: dict) -> MatchResult:
+    """Aggregate a cost volume and turn it into the result maps."""
+    labels = params.labels
+    # the left-right check reads the right image's costs as a sheared view of the volume: pad it so the
+    # view stays inside. It needs whole-pixel labels (step 1, integer d_min); otherwise it is skipped.
+    lr_check = params.lr_check >= 0 and params.disparity_step == 1 and float(params.min_disparity).is_integer()
+    first = int(params.min_disparity) if lr_check else 0
+    pad = (max(0, -first), max(0, first + labels.size)) if lr_check else (0, 0)
+    start = time.perf_counter()
+    aggregated = aggregate(costs, paths=params.paths, penalties=SgmPenalties(params.p1, params.p2, params.p2_gamma),
+                           image=reference_grey, pad=pad)
+    total, best, best_cost = aggregated.total, aggregated.best, aggregated.best_cost
+    timings["aggregate"] = timings.get("aggregate", 0.0) + time.perf_counter() - start
+    start = time.perf_counter()
+    index = subpixel(total, best) if params.subpixel else best.astype(np.float32)
+    valid = np.ones(best.shape, bool)
+    runner_up = second_best(total, best)
+    if params.uniqueness > 0:
+        valid &= runner_up.astype(np.int32) * 100 > best_cost.astype(np.int32) * (100 + params.uniqueness)
+    if lr_check:
+        valid &= left_right_consistent(aggregated.padded, pad[0], best, first, int(np.ceil(params.lr_check)))
+    del total, aggregated
+    disparity = (params.min_disparity + params.disparity_step * index).astype(np.float32)
+    valid = remove_speckles(disparity, valid, max_size=params.speckle_size, max_difference=params.speckle_range)
+    confidence = np.clip(1.0 - best_cost.astype(np.float32) / np.maximum(runner_up, 1).astype(np.float32), 0, 1)
+    confidence[~valid] = 0.0
+    score = np.take_along_axis(costs, best[:, None, :], axis=1)[:, 0, :].astype(np.float32) / COST_MAX
+    if params.fill:
+        disparity = fill_holes(disparity, valid)
+        if np.isfinite(disparity).all():
+            disparity = median_filter(disparity, params.median)
+    else:
+        if params.median > 1:
+            smoothed = median_filter(np.where(valid, disparity, 0), params.median)
+            disparity = np.where(valid, smoothed, np.nan)
+        disparity[~valid] = np.nan
+    timings["refine"] = timings.get("refine", 0.0) + time.perf_counter() - start
+    return MatchResult(disparity.astype(np.float32), valid, score, confidence.astype(np.float32))
+
+
+def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) -> list[tuple[int, int, int, int]]:
+    """(start, stop, keep_start, keep_stop) rows of each strip so that one strip's volumes fit."""
+    per_row = width * n_labels * BYTES_PER_CELL + width * 64  # volumes + census bits and maps
+    rows = int(params.max_memory // per_row)
+    if rows >= height:
+        return [(0, height, 0, height)]
+    overlap = params.strip_overlap
+    interior = rows - 2 * overlap
+    if interior < 16:
+        raise ValueError(f"--max-memory {params.max_memory} bytes is too small for rows of {width} px × "
+                         f"{n_labels} labels (needs at least {(16 + 2 * overlap) * per_row} bytes)")
+    strips = []
+    for keep_start in range(0, height, interior):
+        keep_stop = min(keep_start + interior, height)
+        strips.append((max(0, keep_start - overlap), min(height, keep_stop + overlap), keep_start, keep_stop))
+    return strips
+
+
+@register_backend("numpy")
+def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> MatchResult:
+    height, width = reference.shape[:2]
+    strips = strip_rows(height, width, params.labels.size, params)
+    timings: dict = {}
+    parts = []
+    for start, stop, keep_start, keep_stop in strips:
+        t = time.perf_counter()
+        costs = cost_volume(reference[start:stop], other[start:stop], params)
+        timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
+        result = disparities_from_volume(costs, grey(reference[start:stop]), params, timings)
+        del costs
+        inner = slice(keep_start - start, keep_stop - start)
+        parts.append(MatchResult(result.disparity[inner], result.valid[inner], result.score[inner],
+                                 result.confidence[inner]))
+    if len(parts) == 1:
+        out = parts[0]
+    else:
+        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts])
+                            for name in ("disparity", "valid", "score", "confidence")))
+    out.timings_s = {k: round(v, 4) for k, v in timings.items()}
+    out.strips = len(strips)
+    return out

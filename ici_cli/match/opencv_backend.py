@@ -1,0 +1,92 @@
+"""The OpenCV backend: cv2.StereoSGBM (modes SGBM, HH, 3WAY, HH4) with the same outputs as ours.
+
+SGBM returns fixed-point disparities ×16 with (minDisparity − 1)·16 for invalid pixels and no cost;
+the score map is our census cost at the disparity it chose, so scores of both backends compare.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ici_cli.match import MatchParameters, MatchResult, register_backend
+from ici_cli.match.costs import COST_MAX, census_transform
+from ici_cli.match.refine import fill_holes, median_filter
+
+MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY",
+         "hh4": "STEREO_SGBM_MODE_HH4"}
+
+
+def sgbm_matcher(params: MatchParameters, channels: int):
+    """A cv2.StereoSGBM for the parameters: the disparity count rounded up to a multiple of 16."""
+    import cv2
+
+    if params.opencv_mode not in MODES:
+        raise ValueError(f"unknown OpenCV mode {params.opencv_mode!r} (known: {', '.join(MODES)})")
+    if params.disparity_step != 1:
+        raise ValueError("the opencv backend matches whole-pixel disparities only (disparity step 1)")
+    minimum = int(np.floor(params.min_disparity))
+    count = int(np.ceil(params.max_disparity)) - minimum + 1
+    count = 16 * int(np.ceil(count / 16))
+    block = params.block_size
+    return cv2.StereoSGBM_create(
+        minDisparity=minimum, numDisparities=count, blockSize=block,
+        P1=8 * channels * block * block, P2=32 * channels * block * block,
+        disp12MaxDiff=int(round(params.lr_check)) if params.lr_check >= 0 else -1,
+        uniquenessRatio=int(params.uniqueness), speckleWindowSize=params.speckle_size,
+        speckleRange=max(1, int(round(params.speckle_range))), mode=getattr(cv2, MODES[params.opencv_mode]))
+
+
+def decode_sgbm(raw: np.ndarray, min_disparity: int, max_disparity: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fixed point ×16 → float px, and the valid mask (invalid = (minDisparity − 1)·16 or beyond the range)."""
+    disparity = raw.astype(np.float32) / 16.0
+    valid = (raw > (min_disparity - 1) * 16) & (disparity <= max_disparity + 0.5)
+    return np.where(valid, disparity, np.nan).astype(np.float32), valid
+
+
+def census_score(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, window=(9, 7)) -> np.ndarray:
+    """Our census cost (0..1) of each reference pixel at the given (rounded) disparity; 1 where invalid."""
+    from ici_cli.match.numpy_backend import grey
+
+    ref_bits = census_transform(grey(reference), window)
+    other_bits = census_transform(grey(other), window)
+    h, w = disparity.shape
+    x = np.arange(w)[None, :] - np.round(np.nan_to_num(disparity, nan=1e9)).astype(np.int64)
+    inside = (x >= 0) & (x < w)
+    partner = other_bits[np.arange(h)[:, None], np.clip(x, 0, w - 1)]
+    bits = window[0] * window[1] - 1
+    score = np.bitwise_count(ref_bits ^ partner).astype(np.float32) / bits
+    score[~inside] = 1.0
+    return score
+
+
+@register_backend("opencv")
+def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> MatchResult:
+    import cv2
+
+    timings = {}
+    start = time.perf_counter()
+    left = _as_uint8(reference)
+    right = _as_uint8(other)
+    matcher = sgbm_matcher(params, 3 if left.ndim == 3 else 1)
+    if left.ndim == 3:
+        left, right = cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR)
+    raw = matcher.compute(left, right)
+    timings["sgbm"] = time.perf_counter() - start
+    start = time.perf_counter()
+    disparity, valid = decode_sgbm(raw, matcher.getMinDisparity(), params.max_disparity)
+    score = census_score(reference, other, disparity, tuple(params.census_window))
+    confidence = np.where(valid, 1.0 - score, 0.0).astype(np.float32)
+    if params.fill:
+        disparity = median_filter(fill_holes(disparity, valid), params.median)
+    timings["refine"] = time.perf_counter() - start
+    return MatchResult(disparity, valid, score, confidence, {k: round(v, 4) for k, v in timings.items()})
+
+
+def _as_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return image
+    image = np.asarray(image, np.float32)
+    lo, hi = float(image.min()), float(image.max())
+    return np.clip((image - lo) / max(hi - lo, 1e-12) * 255, 0, 255).astype(np.uint8)

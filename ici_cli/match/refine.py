@@ -1,0 +1,129 @@
+"""From aggregated costs to a disparity map: winner-take-all, sub-pixel, checks, filling, confidence.
+
+Volumes are (H, D, W) (``ici_cli.match.sgm``); maps are (H, W). Disparities here are label indices
+(0..D−1, fractional after sub-pixel refinement); the caller converts to px with d_min + index·step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def winner_take_all(total: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best label (H, W) int64 and its aggregated cost (H, W) int16."""
+    best = np.argmin(total, axis=1)
+    return best, np.take_along_axis(total, best[:, None, :], axis=1)[:, 0, :]
+
+
+def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """Lowest aggregated cost (H, W) at labels more than one away from ``best``.
+
+    The best label and its two neighbours are masked in place (then restored), so one fast minimum
+    over the labels does the work of a loop.
+    """
+    h, labels, w = total.shape
+    index = [np.clip(best + k, 0, labels - 1)[:, None, :] for k in (-1, 0, 1)]
+    kept = [np.take_along_axis(total, i, axis=1) for i in index]
+    high = np.iinfo(np.int16).max
+    for i in index:
+        np.put_along_axis(total, i, high, axis=1)
+    out = np.min(total, axis=1)
+    for i, values in zip(index, kept):
+        np.put_along_axis(total, i, values, axis=1)
+    return out
+
+
+def subpixel(total: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """Parabola through the costs at best−1, best, best+1: fractional label (H, W) float32."""
+    labels = total.shape[1]
+    inner = (best > 0) & (best < labels - 1)
+    lo = np.take_along_axis(total, np.clip(best - 1, 0, labels - 1)[:, None, :], axis=1)[:, 0, :].astype(np.float32)
+    mid = np.take_along_axis(total, best[:, None, :], axis=1)[:, 0, :].astype(np.float32)
+    hi = np.take_along_axis(total, np.clip(best + 1, 0, labels - 1)[:, None, :], axis=1)[:, 0, :].astype(np.float32)
+    curvature = lo - 2 * mid + hi
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.where(inner & (curvature > 0), (lo - hi) / (2 * curvature), 0.0)
+    return best.astype(np.float32) + np.clip(offset, -0.5, 0.5).astype(np.float32)
+
+
+def left_right_consistent(padded: np.ndarray, pad_left: int, best: np.ndarray, first_shift: int,
+                          tolerance: int) -> np.ndarray:
+    """The left-right check from the left volume alone, for whole-pixel labels (label j = shift first + j).
+
+    Right pixel x_r sees left pixel x_r + s_j at label j, so its costs are a sheared view of the
+    volume; its best cost is one minimum over that view. A left pixel x with label j* passes when the
+    right pixel x_r = x − s_j* reaches that best cost within j* ± ``tolerance``, i.e. the right
+    image's own winner agrees. ``padded`` is the (H, D, pad_left + W + pad_right) output of
+    :func:`ici_cli.match.sgm.aggregate`, padded by at least −first_shift and the last shift.
+    """
+    h, labels, wp = padded.shape
+    w = best.shape[1]
+    item = padded.itemsize
+    start = pad_left + first_shift
+    if start < 0 or pad_left + w - 1 + first_shift + labels - 1 >= wp:
+        raise ValueError("the volume is not padded enough for the left-right check")
+    sheared = np.lib.stride_tricks.as_strided(padded[0, 0, start:], shape=(h, labels, w),
+                                              strides=(labels * wp * item, (wp + 1) * item, item))
+    right_best = np.min(sheared, axis=1)  # (H, W) over right-image columns
+    x = np.arange(w)[None, :]
+    x_right = x - (first_shift + best)
+    inside = (x_right >= 0) & (x_right < w)
+    rows = np.arange(h)[:, None]
+    target = right_best[rows, np.clip(x_right, 0, w - 1)]
+    near = np.full((h, w), np.iinfo(np.int16).max, np.int16)
+    for k in range(-tolerance, tolerance + 1):
+        label = np.clip(best + k, 0, labels - 1)
+        column = pad_left + x + k  # the left column that right pixel x_r sees at label j* + k
+        ok = (best + k >= 0) & (best + k < labels) & (column >= 0) & (column < wp)
+        values = padded[rows, label, np.clip(column, 0, wp - 1)]
+        np.minimum(near, np.where(ok, values, np.iinfo(np.int16).max), out=near)
+    return inside & (near <= target)
+
+
+def remove_speckles(disparity: np.ndarray, valid: np.ndarray, *, max_size: int, max_difference: float) -> np.ndarray:
+    """Invalidate connected regions of at most ``max_size`` px whose disparities differ by < ``max_difference``
+    from their neighbours but not from the surroundings (OpenCV's filterSpeckles, on 1/16 px fixed point)."""
+    import cv2
+
+    if max_size <= 0:
+        return valid
+    fixed = np.where(valid, np.round(disparity * 16), -16).astype(np.int16)
+    cv2.filterSpeckles(fixed, -16, max_size, int(round(max_difference * 16)))
+    return valid & (fixed != -16)
+
+
+def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid pixels from the nearest valid pixels left and right on their row, taking the smaller
+    disparity (the background: holes are mostly occlusions, which belong to the farther surface).
+
+    Rows without any valid pixel are filled from the nearest row that has one.
+    """
+    h, w = disparity.shape
+    columns = np.arange(w)[None, :].repeat(h, axis=0)
+    left = np.where(valid, columns, -1)
+    np.maximum.accumulate(left, axis=1, out=left)
+    right = np.where(valid, columns, w)
+    right = np.minimum.accumulate(right[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    from_left = np.where(left >= 0, disparity[rows, np.clip(left, 0, w - 1)], np.inf)
+    from_right = np.where(right < w, disparity[rows, np.clip(right, 0, w - 1)], np.inf)
+    filled = np.where(valid, disparity, np.minimum(from_left, from_right))
+    empty = ~np.isfinite(filled).any(axis=1)
+    if empty.all():
+        return np.full((h, w), np.nan, np.float32)
+    if empty.any():
+        good = np.flatnonzero(~empty)
+        nearest = good[np.clip(np.searchsorted(good, np.arange(h)), 0, good.size - 1)]
+        filled[empty] = filled[nearest[empty]]
+    return filled.astype(np.float32)
+
+
+def median_filter(disparity: np.ndarray, size: int) -> np.ndarray:
+    """Median of a float map over size × size (3 or 5; NaN-free input)."""
+    import cv2
+
+    if size <= 1:
+        return disparity
+    if size not in (3, 5):
+        raise ValueError("median size must be 1, 3 or 5")
+    return cv2.medianBlur(np.ascontiguousarray(disparity, np.float32), size)

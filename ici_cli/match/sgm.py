@@ -1,0 +1,244 @@
+"""Semi-global aggregation of a cost volume over 4, 8 or 16 paths (Hirschmüller 2008), in NumPy.
+
+For a path direction r the cost along the path is
+
+    L_r(p, d) = C(p, d) + min(L_r(p−r, d), L_r(p−r, d±1) + P1, min_k L_r(p−r, k) + P2) − min_k L_r(p−r, k)
+
+and S(p, d) = Σ_r L_r(p, d).
+
+How it stays fast without compiled code:
+
+* Volumes are stored label-major per row, shape (H, D, W): a row of the image is a contiguous (D, W)
+  block and every label plane of a row is contiguous, so the minimum over labels and the ±1-label
+  neighbours are whole-row operations on contiguous memory.
+* Paths are swept a whole image column (or row) per step. Every path whose step has x-component ±1
+  advances one column per step; a diagonal is such a sweep whose predecessor column is shifted by the
+  path's y-component (one memory move per step). Paths that advance the same way (shifts −1, 0, 1, …)
+  share one contiguous (n, D, N) state array, so each operation is one NumPy call for all of them.
+* NumPy's minimum against a scalar does not use its SIMD loop; the constant P2 is a full array.
+* Column sweeps work on a transposed copy (W, D, H) of the volume, where a column is contiguous too,
+  and add their sums back one label plane at a time (OpenCV's cache-blocked transpose).
+
+Costs are uint8 (0..127) and so are the path states (they never exceed 127 + P2 ≤ 254, see
+``_Sweep``); the sum S stays below 16·254, so it is int16. Narrow types are the speed: every step is
+bound by memory traffic, not arithmetic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: per number of paths: (y-shifts of the column sweeps, x-shifts of the row sweeps); each sweep runs
+#: forwards and backwards, so 4 paths = 2 column + 2 row sweeps, 8 = 6 + 2, 16 = 10 + 6
+PATH_SETS = {
+    4: ((0,), (0,)),
+    8: ((-1, 0, 1), (0,)),
+    16: ((-2, -1, 0, 1, 2), (-2, 0, 2)),
+}
+
+
+@dataclass(frozen=True)
+class SgmPenalties:
+    """Smoothness penalties in cost units (costs run 0..127).
+
+    ``p1`` for a change of one label, ``p2`` for larger jumps. With ``gamma`` > 0 (grey levels) P2 is
+    lowered across intensity edges to ``max(p1 + 1, p2 · γ / (γ + |ΔI|))``, ΔI the intensity step
+    along the path, so that depth edges may follow image edges.
+    """
+
+    p1: int = 10
+    p2: int = 120
+    gamma: float = 0.0
+
+
+def _edge_penalties(image: np.ndarray | None, shifts, along_x: bool, reverse: bool,
+                    penalties: SgmPenalties) -> np.ndarray | None:
+    """P2 per path and pixel, shape (n, H, W) uint8, or None for a constant P2.
+
+    Path k steps from pixel p − r to p with r = (±1, shift_k) for column sweeps (x-component ±1),
+    r = (shift_k, ±1) for row sweeps.
+    """
+    if image is None or penalties.gamma <= 0:
+        return None
+    sign = -1 if reverse else 1
+    out = np.empty((len(shifts),) + image.shape, np.uint8)
+    padded = np.pad(image, 2, mode="edge")
+    h, w = image.shape
+    for k, shift in enumerate(shifts):
+        dy, dx = (shift, sign) if along_x else (sign, shift)
+        predecessor = padded[2 - dy: 2 - dy + h, 2 - dx: 2 - dx + w]
+        edge = np.abs(image - predecessor)
+        out[k] = np.maximum(penalties.p1 + 1, np.round(penalties.p2 * penalties.gamma / (penalties.gamma + edge)))
+    return out
+
+
+class _Sweep:
+    """State of the paths that advance together; ``step`` consumes one (D, N) cost slice.
+
+    The state is uint8: with T = min(L − min L, P2) the recurrence is L' = C + min(T(d), T(d±1) + P1),
+    where T ≤ P2 ≤ 127 and C ≤ 127, so nothing exceeds 254 — the P2 term is folded into T before P1 is
+    added, which is the same minimum since any T(d±1) + P1 above P2 loses to T(d) ≤ P2 anyway.
+    The state of all paths is one contiguous (n, D, N) array (strided views run at half speed); after
+    each step a diagonal path's state moves by its shift along N, and the row it uncovers starts a new
+    path at zero.
+    """
+
+    def __init__(self, shifts: tuple[int, ...], n_labels: int, length: int, p1: int, p2: int):
+        self.shifts = tuple(int(v) for v in shifts)
+        self.n = len(shifts)
+        self.state = np.zeros((self.n, n_labels, length), np.uint8)
+        self.spread = np.empty_like(self.state)
+        self.minimum = np.empty((self.n, 1, length), np.uint8)
+        self.p1 = np.uint8(p1)
+        # NumPy's minimum against a scalar skips its SIMD loop (10× slower here): use a full array
+        self.p2 = np.full(self.state.shape, p2, np.uint8)
+
+    def step(self, cost: np.ndarray, p2: np.ndarray | None) -> np.ndarray:
+        """Advance every path by one step; returns the (n, D, N) path costs of this step (uint8).
+
+        The returned array is the live state: read it before the next call to ``advance``.
+        """
+        state, minimum, spread = self.state, self.minimum, self.spread
+        np.min(state, axis=1, keepdims=True, out=minimum)
+        np.subtract(state, minimum, out=state)
+        np.minimum(state, self.p2 if p2 is None else p2[:, None, :], out=state)
+        np.add(state, self.p1, out=spread)
+        np.minimum(state[:, 1:], spread[:, :-1], out=state[:, 1:])
+        np.minimum(state[:, :-1], spread[:, 1:], out=state[:, :-1])
+        np.add(state, cost, out=state)
+        return state
+
+    def advance(self) -> None:
+        """Move each path's state by its shift: the predecessor of pixel i next step is pixel i − shift."""
+        state = self.state
+        for k, shift in enumerate(self.shifts):
+            if shift > 0:
+                state[k, :, shift:] = state[k, :, :-shift]
+                state[k, :, :shift] = 0
+            elif shift < 0:
+                state[k, :, :shift] = state[k, :, -shift:]
+                state[k, :, shift:] = 0
+
+
+def _transpose_planes(volume: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(A, D, B) -> (B, D, A), one label plane at a time (OpenCV's blocked transpose is 3× NumPy's)."""
+    import cv2
+
+    a, labels, b = volume.shape
+    out = np.empty((b, labels, a), volume.dtype) if out is None else out
+    for d in range(labels):
+        out[:, d, :] = cv2.transpose(np.ascontiguousarray(volume[:, d, :]))
+    return out
+
+
+def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np.ndarray | None) -> np.ndarray:
+    """Paths with x-component ±1: sweep the columns forwards and backwards; returns their sum (W, D, H).
+
+    The sweeps work on the transposed volume (W, D, H), where a column is a contiguous (D, H) block.
+    """
+    h, labels, w = costs.shape
+    columns = _transpose_planes(costs)
+    sums = np.zeros((w, labels, h), np.int16)
+    for reverse in (False, True):
+        sweep = _Sweep(shifts, labels, h, penalties.p1, penalties.p2)
+        p2 = _edge_penalties(image, shifts, True, reverse, penalties)
+        p2 = None if p2 is None else np.ascontiguousarray(p2.transpose(2, 0, 1))  # (W, n, H): one slice a step
+        for x in (range(w - 1, -1, -1) if reverse else range(w)):
+            state = sweep.step(columns[x], None if p2 is None else p2[x])
+            sums[x] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
+            sweep.advance()
+    return sums
+
+
+def _transpose_int16(plane: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.transpose(np.ascontiguousarray(plane))
+
+
+def _row_sweeps(costs: np.ndarray, total: np.ndarray, shifts, penalties: SgmPenalties,
+                image: np.ndarray | None) -> None:
+    """Paths with y-component ±1: sweep the rows of (H, D, W) volumes downwards and upwards."""
+    h, labels, w = costs.shape
+    for reverse in (False, True):
+        sweep = _Sweep(shifts, labels, w, penalties.p1, penalties.p2)
+        p2 = _edge_penalties(image, shifts, False, reverse, penalties)
+        p2 = None if p2 is None else np.ascontiguousarray(p2.transpose(1, 0, 2))  # (H, n, W)
+        for y in (range(h - 1, -1, -1) if reverse else range(h)):
+            state = sweep.step(costs[y], None if p2 is None else p2[y])
+            total[y] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
+            sweep.advance()
+
+
+@dataclass
+class Aggregated:
+    """The result of :func:`aggregate`.
+
+    ``padded`` (H, D, pad[0] + W + pad[1]) int16: columns pad[0] .. pad[0] + W − 1 hold the sums; the
+    padding columns hold the int16 maximum, so that a sheared view over the labels (the right image's
+    costs, ``ici_cli.match.refine``) stays inside the array and padding never wins a minimum.
+    ``best`` (H, W) the winning label (the first on ties) and ``best_cost`` its sum.
+    """
+
+    padded: np.ndarray
+    pad: tuple[int, int]
+    best: np.ndarray
+    best_cost: np.ndarray
+
+    @property
+    def total(self) -> np.ndarray:
+        """(H, D, W) view of the sums."""
+        return self.padded[:, :, self.pad[0]: self.padded.shape[2] - self.pad[1]]
+
+
+def aggregate(costs: np.ndarray, *, paths: int = 8, penalties: SgmPenalties = SgmPenalties(),
+              image: np.ndarray | None = None, pad: tuple[int, int] = (0, 0)) -> Aggregated:
+    """Sum over paths of the SGM path costs, and the winner-take-all label of every pixel.
+
+    Parameters
+    ----------
+    costs : ndarray, shape (H, D, W), uint8
+        Matching costs 0..127, label-major per row (``ici_cli.match.costs``).
+    paths : {4, 8, 16}
+        Number of path directions.
+    penalties : SgmPenalties
+        P1, P2 and the edge adaptation of P2.
+    image : ndarray, shape (H, W), optional
+        Reference intensities (grey levels) for the edge-adapted P2 (needed when ``penalties.gamma`` > 0).
+
+    Memory: the result (2 bytes per cell) plus a transposed copy of the costs (1) and the column
+    sweeps' sum (2) while they run: 2.5× an int16 volume of the same shape, besides the input.
+    """
+    if paths not in PATH_SETS:
+        raise ValueError(f"paths must be 4, 8 or 16, got {paths}")
+    if costs.dtype != np.uint8 or costs.ndim != 3:
+        raise ValueError(f"costs must be a (H, D, W) uint8 volume, got {costs.dtype} {costs.shape}")
+    if not 0 <= penalties.p1 <= penalties.p2 <= 127:
+        raise ValueError(f"need 0 <= P1 <= P2 <= 127, got P1={penalties.p1}, P2={penalties.p2}")
+    grey = None
+    if penalties.gamma > 0:
+        if image is None:
+            raise ValueError("an edge-adapted P2 needs the reference image")
+        grey = np.asarray(image, np.float32)
+    column_shifts, row_shifts = PATH_SETS[paths]
+    h, labels, w = costs.shape
+    padded = np.empty((h, labels, pad[0] + w + pad[1]), np.int16)
+    padded[:, :, : pad[0]] = np.iinfo(np.int16).max
+    padded[:, :, pad[0] + w:] = np.iinfo(np.int16).max
+    total = padded[:, :, pad[0]: pad[0] + w]
+    total[...] = 0
+    _row_sweeps(costs, total, row_shifts, penalties, grey)
+    sums = _column_sweeps(costs, column_shifts, penalties, grey)
+    # add the column sums one label plane at a time, and pick the winner while the plane is in cache
+    best = np.zeros((h, w), np.int16)
+    best_cost = np.full((h, w), np.iinfo(np.int16).max, np.int16)
+    better = np.empty((h, w), bool)
+    for d in range(labels):
+        plane = total[:, d, :]
+        plane += _transpose_int16(sums[:, d, :])
+        np.less(plane, best_cost, out=better)
+        np.minimum(plane, best_cost, out=best_cost)
+        best[better] = d
+    return Aggregated(padded, pad, best.astype(np.int64), best_cost)
