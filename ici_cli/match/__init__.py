@@ -40,6 +40,8 @@ class MatchParameters:
     speckle_range: float = 2.0  # px
     median: int = 5
     fill: bool = True
+    occlusion: str = "sides"  # multi-view: "sides" = use one side's views where the other is occluded
+    occlusion_margin: int = 8  # cost units a side must beat the mean of all views by to be used alone
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
@@ -112,6 +114,38 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     check_pair(reference, other, params)
     start = time.perf_counter()
     result = BACKENDS[backend](reference, other, params)
+    result.timings_s["match"] = round(time.perf_counter() - start, 4)
+    if transpose:
+        for name in ("disparity", "valid", "score", "confidence"):
+            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
+    return result
+
+
+def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
+                params: MatchParameters = MatchParameters(), *, transpose: bool = False) -> MatchResult:
+    """Match a reference view against several views along one axis (NumPy backend).
+
+    ``baselines`` are each view's baseline relative to the unit in which the disparity range is given
+    (view k sees the reference pixel x at x − d·b_k); the cost of a disparity is the mean of the
+    per-view costs at disparity × baseline (fractional shifts interpolated), then SGM on the mean.
+    ``transpose`` handles views stacked vertically (a light-field column).
+    """
+    from ici_cli.match.numpy_backend import match_views_numpy
+
+    if len(others) != len(baselines) or not others:
+        raise ValueError(f"need one baseline per view: {len(others)} views, {len(baselines)} baselines")
+    if any(b == 0 for b in baselines):
+        raise ValueError("a view with baseline 0 is the reference itself; leave it out")
+    if transpose:
+        reference, others = _transpose(reference), [_transpose(o) for o in others]
+    for other in others:
+        check_pair(reference, other, params)
+    limit = max(abs(params.min_disparity), abs(params.max_disparity)) * max(abs(b) for b in baselines)
+    if limit >= reference.shape[1]:
+        raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image "
+                         f"({reference.shape[1]} px)")
+    start = time.perf_counter()
+    result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     if transpose:
         for name in ("disparity", "valid", "score", "confidence"):

@@ -1,9 +1,10 @@
 """Matching costs: census (Hamming distance of census transforms) and AD-census, as cost volumes.
 
-A cost volume has shape (H, W, D), dtype uint8, with D disparity labels d_j = d_min + j·step of the
-reference (left) image: the cost of pixel (y, x) at label j compares the reference at x with the
-other image at x − d_j. Costs are scaled to 0..COST_MAX; pixels whose match falls outside the other
-image get COST_MAX (no evidence), so that aggregation carries them through from their neighbours.
+A cost function fills an (H, W, n) uint8 view for n whole-pixel shifts s_j: the cost of pixel (y, x)
+at shift j compares the reference at x with the other image at x − s_j. Costs are scaled to
+0..COST_MAX; pixels whose match falls outside the other image get COST_MAX (no evidence), so that
+aggregation carries them through from their neighbours. Fractional disparities are interpolated
+between whole-pixel shifts by the caller (``ici_cli.match.numpy_backend``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 COST_MAX = 127  # keeps SGM's per-path costs (cost + P2) inside uint8/int16 arithmetic with room
 
-#: name -> function(reference, other, labels, window) -> (H, W, D) uint8
+#: name -> function(reference, other, shifts, *, window, out) -> (H, W, n) uint8
 COSTS: dict[str, Callable] = {}
 
 
@@ -79,82 +80,60 @@ def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.
 
 
 def shift_columns(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
-    """``image`` sampled at x − shift (linear interpolation), and the mask of columns inside the image.
-
-    Integer shifts are exact copies; fractional ones interpolate between the two neighbours.
-    """
+    """``image`` sampled at x − shift (linear interpolation, edges replicated), and the mask of columns
+    whose sample lies inside the image."""
     h, w = image.shape[:2]
     x = np.arange(w) - shift
     inside = (x >= 0) & (x <= w - 1)
     x0 = np.clip(np.floor(x).astype(np.int64), 0, w - 1)
     x1 = np.clip(x0 + 1, 0, w - 1)
-    frac = (x - np.floor(x)).astype(np.float32)
-    if np.all(frac == 0):
-        return image[:, x0], inside
+    frac = np.clip(x - np.floor(x), 0, 1).astype(np.float32)
     frac = frac.reshape((1, w) + (1,) * (image.ndim - 2))
     return image[:, x0] * (1 - frac) + image[:, x1] * frac, inside
 
 
-def _labels_are_integer(labels: np.ndarray) -> bool:
-    return bool(np.all(labels == np.round(labels)))
+def _columns(shift: int, width: int):
+    """Column slices (reference, other) that overlap for a whole-pixel shift (x_other = x_ref − shift)."""
+    return (np.s_[shift:], np.s_[: width - shift]) if shift >= 0 else (np.s_[: width + shift], np.s_[-shift:])
 
 
-def census_volume(reference: np.ndarray, other: np.ndarray, labels: np.ndarray, *,
-                  window: tuple[int, int] = (9, 7), baseline: float = 1.0,
-                  out: np.ndarray | None = None) -> np.ndarray:
-    """Census cost volume (H, W, D) uint8 of the pair for disparity ``labels`` × ``baseline``.
-
-    The Hamming distance is scaled from 0..bits to 0..COST_MAX. For fractional shifts the other
-    image is interpolated before its census transform (so census sees a consistent patch).
-    """
+def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, *,
+                  window: tuple[int, int] = (9, 7), out: np.ndarray | None = None) -> np.ndarray:
+    """Census cost volume (H, W, n) uint8 for whole-pixel ``shifts``: Hamming distance scaled to 0..COST_MAX."""
     reference = np.asarray(reference, np.float32)
     other = np.asarray(other, np.float32)
     h, w = reference.shape
     bits = window[0] * window[1] - 1
     lut = np.round(np.arange(bits + 1) * (COST_MAX / bits)).astype(np.uint8)
-    volume = np.empty((h, w, labels.size), np.uint8) if out is None else out
-    shifts = np.asarray(labels, np.float64) * baseline
-    integer = _labels_are_integer(shifts)
-    if integer:
-        ref_bits, other_bits = census_pair(reference, other, window)
-    else:
-        ref_bits = census_transform(reference, window)
+    volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
+    ref_bits, other_bits = census_pair(reference, other, window)
 
     def fill(part):
         for j in part:
-            shift = shifts[j]
-            slice_ = volume[:, :, j]
-            if integer:
-                s = int(round(shift))
-                slice_[:] = COST_MAX
-                if s >= 0:
-                    if s < w:
-                        slice_[:, s:] = lut[np.bitwise_count(ref_bits[:, s:] ^ other_bits[:, : w - s])]
-                elif -s < w:
-                    slice_[:, : w + s] = lut[np.bitwise_count(ref_bits[:, : w + s] ^ other_bits[:, -s:])]
-            else:
-                shifted, inside = shift_columns(other, shift)
-                cost = lut[np.bitwise_count(ref_bits ^ census_transform(shifted, window))]
-                cost[:, ~inside] = COST_MAX
-                slice_[:] = cost
+            plane = volume[:, :, j]
+            plane[:] = COST_MAX
+            s = int(shifts[j])
+            if abs(s) < w:
+                ref_cols, other_cols = _columns(s, w)
+                plane[:, ref_cols] = lut[np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])]
 
-    in_two_threads(fill, range(shifts.size))
+    in_two_threads(fill, range(len(shifts)))
     return volume
 
 
 @register_cost("census")
-def census_cost(reference, other, labels, *, window=(9, 7), baseline=1.0, out=None, **_):
-    return census_volume(_grey(reference), _grey(other), labels, window=window, baseline=baseline, out=out)
+def census_cost(reference, other, shifts, *, window=(9, 7), out=None):
+    return census_volume(_grey(reference), _grey(other), shifts, window=window, out=out)
 
 
 @register_cost("ad_census")
-def ad_census_cost(reference, other, labels, *, window=(9, 7), baseline=1.0, out=None,
-                   lambda_census: float = 30.0, lambda_ad: float = 10.0, **_):
+def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, lambda_census: float = 30.0,
+                   lambda_ad: float = 10.0):
     """AD-census (Mei et al., 2011): ρ(census, λc) + ρ(mean |ΔI| over colour, λAD), ρ(c, λ) = 1 − e^(−c/λ).
 
-    Each robust term is a 256-entry lookup table scaled to half of COST_MAX, so a label costs an XOR,
+    Each robust term is a 256-entry lookup table scaled to half of COST_MAX, so a shift costs an XOR,
     a popcount, an absolute difference and two table lookups (OpenCV's SIMD kernels for the 8-bit
-    steps). Whole-pixel shifts slice the images; fractional ones interpolate the other image first.
+    steps).
     """
     import cv2
 
@@ -167,47 +146,31 @@ def ad_census_cost(reference, other, labels, *, window=(9, 7), baseline=1.0, out
     ad_lut = np.round((1 - np.exp(-np.arange(256) / lambda_ad)) * half).astype(np.uint8)
     channels = 1 if np.ndim(reference) == 2 else np.shape(reference)[2]
     mean = np.full((1, channels), 1.0 / channels, np.float32)  # cv2.transform: mean over colour
-
-    def ad_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        diff = cv2.absdiff(a, b)
-        return diff if channels == 1 else cv2.transform(diff, mean)
-
-    def to_uint8(image):
-        return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
-
-    ref8 = to_uint8(reference)
-    volume = np.empty((h, w, labels.size), np.uint8) if out is None else out
-    shifts = np.asarray(labels, np.float64) * baseline
-    integer = _labels_are_integer(shifts)
-    if integer:
-        ref_bits, other_bits = census_pair(grey_ref, grey_other, window)
-        other8 = to_uint8(other)
-    else:
-        ref_bits = census_transform(grey_ref, window)
+    ref8, other8 = _to_uint8(reference), _to_uint8(other)
+    ref_bits, other_bits = census_pair(grey_ref, grey_other, window)
+    volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):
         for j in part:
-            shift = shifts[j]
             plane = volume[:, :, j]
-            if integer:
-                s = int(round(shift))
-                plane[:] = COST_MAX
-                if abs(s) >= w:
-                    continue
-                ref_cols, other_cols = (np.s_[s:], np.s_[: w - s]) if s >= 0 else (np.s_[: w + s], np.s_[-s:])
-                hamming = np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])
-                ad = ad_of(ref8[:, ref_cols], other8[:, other_cols])
-                plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))
-            else:
-                shifted, inside = shift_columns(np.asarray(other, np.float32), shift)
-                shifted_grey, _ = shift_columns(grey_other, shift)
-                hamming = np.bitwise_count(ref_bits ^ census_transform(shifted_grey, window))
-                cost = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad_of(ref8, to_uint8(shifted)), ad_lut))
-                cost[:, ~inside] = COST_MAX
-                plane[:] = cost
+            plane[:] = COST_MAX
+            s = int(shifts[j])
+            if abs(s) >= w:
+                continue
+            ref_cols, other_cols = _columns(s, w)
+            hamming = np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])
+            diff = cv2.absdiff(ref8[:, ref_cols], other8[:, other_cols])
+            ad = diff if channels == 1 else cv2.transform(diff, mean)
+            plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))
 
-    in_two_threads(fill, range(shifts.size))
+    in_two_threads(fill, range(len(shifts)))
     return volume
+
+
+def _to_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return np.ascontiguousarray(image)
+    return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
 
 
 def _grey(image: np.ndarray) -> np.ndarray:

@@ -33,15 +33,33 @@ def grey(image: np.ndarray) -> np.ndarray:
 
 def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameters, *,
                 baseline: float = 1.0) -> np.ndarray:
-    """The (H, D, W) uint8 cost volume of the pair for the parameters' labels."""
+    """The (H, D, W) uint8 cost volume of the pair for the parameters' labels × ``baseline``.
+
+    Shifts are grouped by their fractional part f: the other image is resampled once at x − f
+    (linear interpolation) and every shift of the group is then a whole-pixel shift of that image.
+    With labels on a regular sub-pixel grid (say 0.05 px) and whole-number baselines there are at most
+    1/step groups, so sub-pixel light-field matching costs a few resamplings, not one per label.
+    """
+    from ici_cli.match.costs import shift_columns
+
     if params.cost not in COSTS:
         raise ValueError(f"unknown cost {params.cost!r} (known: {', '.join(sorted(COSTS))})")
-    labels = params.labels
+    cost = COSTS[params.cost]
+    window = tuple(params.census_window)
+    shifts = params.labels * baseline
     h, w = reference.shape[:2]
-    volume = np.empty((h, labels.size, w), np.uint8)
-    # the cost functions fill (H, W, D)-indexed views: hand them the transposed view of our layout
-    COSTS[params.cost](reference, other, labels, window=tuple(params.census_window), baseline=baseline,
-                       out=volume.transpose(0, 2, 1))
+    volume = np.empty((h, shifts.size, w), np.uint8)
+    whole = np.floor(shifts + 1e-9)
+    fractions = np.round(shifts - whole, 6)
+    for fraction in np.unique(fractions):
+        group = np.flatnonzero(fractions == fraction)
+        shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), float(fraction))[0]
+        if group.size == shifts.size:  # one group (whole-pixel labels): fill the volume directly
+            cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1))
+            break
+        planes = np.empty((h, w, group.size), np.uint8)
+        cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes)
+        volume[:, group, :] = planes.transpose(0, 2, 1)
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)
     return volume
@@ -58,12 +76,16 @@ def box_filter_labels(volume: np.ndarray, size: int) -> None:
 
 
 def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, params: MatchParameters,
-                            timings: dict) -> MatchResult:
-    """Aggregate a cost volume and turn it into the result maps."""
+                            timings: dict, *, left_right: bool = True) -> MatchResult:
+    """Aggregate a cost volume and turn it into the result maps.
+
+    ``left_right`` enables the left-right check (a two-view volume whose other view is the right image).
+    """
     labels = params.labels
     # the left-right check reads the right image's costs as a sheared view of the volume: pad it so the
     # view stays inside. It needs whole-pixel labels (step 1, integer d_min); otherwise it is skipped.
-    lr_check = params.lr_check >= 0 and params.disparity_step == 1 and float(params.min_disparity).is_integer()
+    lr_check = (left_right and params.lr_check >= 0 and params.disparity_step == 1
+                and float(params.min_disparity).is_integer())
     first = int(params.min_disparity) if lr_check else 0
     pad = (max(0, -first), max(0, first + labels.size)) if lr_check else (0, 0)
     start = time.perf_counter()
@@ -116,17 +138,61 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) 
     return strips
 
 
+def _mean_volume(reference, others, baselines, params) -> np.ndarray:
+    total = None
+    for other, baseline in zip(others, baselines):
+        volume = cost_volume(reference, other, params, baseline=baseline)
+        if total is None:
+            total = volume.astype(np.uint16)
+        else:
+            total += volume
+        del volume
+    return ((total + len(others) // 2) // len(others)).astype(np.uint8)
+
+
+def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
+                      params: MatchParameters) -> np.ndarray:
+    """Mean over the views of each view's cost at disparity × its baseline, (H, D, W) uint8.
+
+    With views on both sides of the reference and ``params.occlusion == "sides"``, the cost is the
+    lower of the two sides' means: a point hidden from the views on one side is usually seen from the
+    other, and the side that sees it gives the honest cost.
+    """
+    negative = [i for i, b in enumerate(baselines) if b < 0]
+    positive = [i for i, b in enumerate(baselines) if b > 0]
+    if params.occlusion == "sides" and negative and positive:
+        left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params)
+        right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params)
+        both = ((left.astype(np.uint16) * len(negative) + right.astype(np.uint16) * len(positive))
+                // (len(negative) + len(positive))).astype(np.uint8)
+        np.minimum(left, right, out=left)
+        side = np.minimum(left, np.uint8(255 - params.occlusion_margin)) + np.uint8(params.occlusion_margin)
+        np.minimum(both, side, out=both)
+        return both
+    return _mean_volume(reference, others, baselines, params)
+
+
 @register_backend("numpy")
 def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> MatchResult:
+    return match_views_numpy(reference, [other], [1.0], params)
+
+
+def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
+                      params: MatchParameters) -> MatchResult:
+    """Match the reference against one or more views with baselines relative to the pair's unit."""
     height, width = reference.shape[:2]
     strips = strip_rows(height, width, params.labels.size, params)
     timings: dict = {}
     parts = []
     for start, stop, keep_start, keep_stop in strips:
         t = time.perf_counter()
-        costs = cost_volume(reference[start:stop], other[start:stop], params)
+        if len(others) == 1 and baselines[0] == 1.0:
+            costs = cost_volume(reference[start:stop], others[0][start:stop], params)
+        else:
+            costs = multi_view_volume(reference[start:stop], [o[start:stop] for o in others], baselines, params)
         timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
-        result = disparities_from_volume(costs, grey(reference[start:stop]), params, timings)
+        result = disparities_from_volume(costs, grey(reference[start:stop]), params, timings,
+                                         left_right=len(others) == 1 and baselines[0] == 1.0)
         del costs
         inner = slice(keep_start - start, keep_stop - start)
         parts.append(MatchResult(result.disparity[inner], result.valid[inner], result.score[inner],
