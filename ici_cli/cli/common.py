@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from collections.abc import Callable
@@ -66,3 +67,48 @@ def run_into_folder(ctx: click.Context, *, outdir: Path, overwrite: bool, parame
         manifest.results = results
         manifest.write(out.staging, out.files())
     return {"status": "done", "output": str(outdir), "results": results, "timings_s": manifest.timings_s}
+
+
+class ListOf(click.ParamType):
+    """Comma-separated numbers, e.g. ``0.5,1,1.5`` (also accepts a list from a TOML config)."""
+
+    name = "LIST"
+
+    def __init__(self, element: type) -> None:
+        self.element = element
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (tuple, list)):
+            return tuple(self.element(v) for v in value)
+        try:
+            return tuple(self.element(v) for v in str(value).replace("x", ",").split(",") if v.strip())
+        except ValueError:
+            self.fail(f"{value!r} is not a comma-separated list of {self.element.__name__}s", param, ctx)
+
+
+def dataclass_options(parameters_type: type, help_texts: dict[str, str], *,
+                      exclude: tuple[str, ...] = ()) -> list[click.Option]:
+    """One click option per field of a parameter dataclass, defaults and types from the fields.
+
+    ``--field-name`` for numbers and text, ``--field/--no-field`` for booleans, comma-separated lists
+    for tuples. Keeping the options generated means a new parameter needs no CLI code.
+    """
+    options = []
+    for field in dataclasses.fields(parameters_type):
+        if field.name in exclude:
+            continue
+        default = field.default
+        name = field.name.replace("_", "-")
+        help_text = help_texts.get(field.name, "")
+        if isinstance(default, bool):
+            options.append(click.Option([f"--{name}/--no-{name}", field.name], default=default, show_default=True,
+                                        help=help_text))
+            continue
+        if isinstance(default, tuple):
+            kind = ListOf(type(default[0]) if default else float)
+            shown: object = ",".join(str(v) for v in default)
+        else:
+            kind, shown = type(default), True
+        options.append(click.Option([f"--{name}", field.name], type=kind, default=default, show_default=shown,
+                                    help=help_text))
+    return options

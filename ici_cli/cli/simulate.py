@@ -6,13 +6,12 @@ so a new kind needs no CLI code. Options use the dataclass field names with dash
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
 import click
 
-from ici_cli.cli.common import emit, overwrite_option, run_into_folder
+from ici_cli.cli.common import dataclass_options, emit, overwrite_option, run_into_folder
 
 #: help texts for parameter names (shared across kinds); units are part of the name or stated here
 HELP = {
@@ -46,37 +45,6 @@ HELP = {
 }
 
 
-class _Tuple(click.ParamType):
-    """Comma-separated numbers, e.g. ``0.5,1,1.5``."""
-
-    name = "LIST"
-
-    def __init__(self, element: type) -> None:
-        self.element = element
-
-    def convert(self, value, param, ctx):
-        if isinstance(value, (tuple, list)):
-            return tuple(self.element(v) for v in value)
-        try:
-            return tuple(self.element(v) for v in str(value).split(",") if v.strip())
-        except ValueError:
-            self.fail(f"{value!r} is not a comma-separated list of {self.element.__name__}s", param, ctx)
-
-
-def _option_for(field: dataclasses.Field) -> click.Option:
-    default = field.default
-    if isinstance(default, tuple):
-        element = type(default[0]) if default else float
-        kind = _Tuple(element)
-        shown = ",".join(str(v) for v in default)
-    else:
-        kind = type(default)
-        shown = default
-    name = "--" + field.name.replace("_", "-")
-    return click.Option([name, field.name], type=kind, default=default, show_default=str(shown),
-                        help=HELP.get(field.name, ""))
-
-
 def _make_command(kind: str, parameters_type: type) -> click.Command:
     def run(outdir: str, overwrite: bool, **values) -> None:
         ctx = click.get_current_context()
@@ -102,7 +70,7 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
         emit(ctx, summary, lines)
 
     params = [click.Argument(["outdir"], type=click.Path(file_okay=False))]
-    params += [_option_for(f) for f in dataclasses.fields(parameters_type)]
+    params += dataclass_options(parameters_type, HELP)
     params.append(overwrite_option(lambda: None).__click_params__[0])
     doc = (parameters_type.__doc__ or "").strip().splitlines()[0]
     module_doc = (__import__(f"ici_cli.simulate.{kind}", fromlist=["x"]).__doc__ or "").strip()

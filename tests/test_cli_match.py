@@ -1,0 +1,112 @@
+"""``ici match`` through the command line: outputs, manifest, views, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ici_cli.cli.main import cli
+from ici_cli.io.images import read_image, write_image, write_tiff
+from ici_cli.io.maps import read_map
+from tests.test_match import _warp_pair
+
+
+@pytest.fixture()
+def pair(tmp_path):
+    truth = np.full((64, 160), 7.0, np.float32)
+    left, right = _warp_pair(truth, seed=11)
+    write_image(tmp_path / "left.png", left)
+    write_image(tmp_path / "right.png", right)
+    return tmp_path
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_match_writes_every_map(pair, backend):
+    out = pair / f"out_{backend}"
+    result = run("match", pair / "left.png", pair / "right.png", "-o", out, "--max-disparity", 31,
+                 "--backend", backend)
+    assert result.exit_code == 0, result.output
+    for name in ("disparity.tif", "valid.tif", "score.tif", "confidence.tif", "disparity.png", "manifest.json"):
+        assert (out / name).is_file(), name
+    disparity = read_map(out / "disparity.tif")
+    assert np.isfinite(disparity).all()  # dense by default
+    assert np.median(np.abs(disparity[4:-4, 40:-4] - 7.0)) < 0.3
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["parameters"]["backend"] == backend and "match" in manifest["timings_s"]
+
+
+def test_no_fill_leaves_nan_where_invalid(pair):
+    out = pair / "out"
+    assert run("match", pair / "left.png", pair / "right.png", "-o", out, "--max-disparity", 31,
+               "--no-fill").exit_code == 0
+    disparity = read_map(out / "disparity.tif")
+    valid = read_image(out / "valid.tif") > 0
+    assert np.array_equal(np.isfinite(disparity), valid)
+
+
+def test_views_stack(tmp_path):
+    truth = np.full((48, 128), 1.5, np.float32)
+    views = [_warp_pair(truth * b, seed=12)[1] if b else _warp_pair(truth, seed=12)[0] for b in (-1, 0, 1, 2)]
+    write_tiff(tmp_path / "views.tif", np.stack(views))
+    out = tmp_path / "out"
+    result = run("--json", "match", "--views", tmp_path / "views.tif", "--reference", 1, "-o", out,
+                 "--min-disparity", -4, "--max-disparity", 4, "--disparity-step", 0.25, "--p1", 8)
+    assert result.exit_code == 0, result.output
+    disparity = read_map(out / "disparity.tif")
+    assert np.median(np.abs(disparity[4:-4, 16:-16] - 1.5)) < 0.15
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["parameters"]["view_baselines"] == [-1.0, 0.0, 1.0, 2.0]
+    assert len(manifest["inputs"]) == 1
+
+
+def _one_line_error(result, *fragments):
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.strip().splitlines() if line.startswith("ici: error:")]
+    assert len(lines) == 1 and "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def test_sizes_differ(pair):
+    write_image(pair / "small.png", np.zeros((60, 160), np.uint8))
+    result = run("match", pair / "left.png", pair / "small.png", "-o", pair / "out", "--max-disparity", 31)
+    _one_line_error(result, "left.png", "image sizes differ")
+    assert not (pair / "out").exists()
+
+
+def test_empty_image_file(pair):
+    (pair / "empty.png").write_bytes(b"")
+    _one_line_error(run("match", pair / "left.png", pair / "empty.png", "-o", pair / "out"), "empty.png",
+                    "file is empty")
+    assert not (pair / "out").exists()
+
+
+def test_range_wider_than_image(pair):
+    result = run("match", pair / "left.png", pair / "right.png", "-o", pair / "out", "--max-disparity", 400)
+    _one_line_error(result, "wider than the image")
+
+
+def test_nan_in_float_input(pair):
+    image = read_image(pair / "left.png").astype(np.float32)
+    image[3, 3] = np.nan
+    write_tiff(pair / "nan.tif", image)
+    result = run("match", pair / "nan.tif", pair / "right.png", "-o", pair / "out", "--max-disparity", 31)
+    _one_line_error(result, "nan.tif", "NaN")
+
+
+def test_stack_where_an_image_is_expected(pair):
+    write_tiff(pair / "stack.tif", np.zeros((4, 64, 160), np.uint8))
+    result = run("match", pair / "stack.tif", pair / "right.png", "-o", pair / "out", "--max-disparity", 31)
+    _one_line_error(result, "stack.tif", "4 pages")
+
+
+def test_glob_without_match_has_its_own_exit_code(tmp_path):
+    result = run("match", "--views", str(tmp_path / "*.png"), "-o", tmp_path / "out")
+    assert result.exit_code == 3 and "matched no file" in result.output
