@@ -18,6 +18,8 @@ from ici_cli.errors import ExitCode, IciError
 COMMANDS = {
     "simulate": ("ici_cli.cli.simulate:simulate", "Render a sample capture with ground truth."),
     "inspect": ("ici_cli.cli.inspect:inspect", "Check datasets and outputs and print what they hold."),
+    "calibrate": ("ici_cli.cli.calibrate:calibrate", "Calibrate rigs and the line-scan transport; import/export."),
+    "rectify": ("ici_cli.cli.rectify:rectify", "Rectify pairs and line-scan stacks with a calibration."),
     "match": ("ici_cli.cli.match:match", "Disparity of a rectified pair or of several views (SGM)."),
     "evaluate": ("ici_cli.cli.evaluate:evaluate", "Score a disparity map against ground truth."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),

@@ -53,30 +53,31 @@ def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int
 def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.ndarray:
     """Census bits of every pixel, packed into uint64, shape (H, W).
 
-    Bit k is set when neighbour k of the ``window`` (width, height; odd, at most 64 pixels
-    besides the centre) is darker than the centre. Borders are replicated. The bits are gathered a
-    byte at a time in uint8 planes (8× less memory traffic than shifting uint64s), then viewed as one
-    uint64 per pixel.
+    Bit k is set when neighbour k of the ``window`` (width, height; odd, at most 64 pixels besides the
+    centre) is darker than the centre, neighbours in row-major order. Borders are replicated. The
+    comparison runs on 8-bit grey values (rounded) with OpenCV's SIMD kernels, a byte of bits at a
+    time, and the eight bytes of a pixel are then viewed as one uint64.
     """
+    import cv2
+
     width, height = window
     if width % 2 == 0 or height % 2 == 0 or width * height - 1 > 64:
         raise ValueError(f"census window must be odd and hold at most 65 pixels, got {width}x{height}")
-    image = np.asarray(image, np.float32)
+    image = _to_uint8(image)
     rx, ry = width // 2, height // 2
-    padded = np.pad(image, ((ry, ry), (rx, rx)), mode="edge")
+    padded = cv2.copyMakeBorder(image, ry, ry, rx, rx, cv2.BORDER_REPLICATE)
     h, w = image.shape
-    packed = np.zeros((h, w, 8), np.uint8)
-    darker = np.empty((h, w), bool)
+    packed = np.zeros((8, h, w), np.uint8)
     bit = 0
     for dy in range(-ry, ry + 1):
         for dx in range(-rx, rx + 1):
             if dx == 0 and dy == 0:
                 continue
-            np.less(padded[ry + dy: ry + dy + h, rx + dx: rx + dx + w], image, out=darker)
-            byte = packed[:, :, bit // 8]
-            byte |= darker.view(np.uint8) << np.uint8(bit % 8)
+            darker = cv2.compare(padded[ry + dy: ry + dy + h, rx + dx: rx + dx + w], image, cv2.CMP_LT)  # 0/255
+            byte = packed[bit // 8]
+            cv2.bitwise_or(byte, cv2.bitwise_and(darker, 1 << (bit % 8)), dst=byte)
             bit += 1
-    return packed.view("<u8")[:, :, 0]
+    return np.ascontiguousarray(packed.transpose(1, 2, 0)).view("<u8")[:, :, 0]
 
 
 def shift_columns(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:

@@ -22,8 +22,8 @@ from ici_cli.match.refine import (
 )
 from ici_cli.match.sgm import SgmPenalties, aggregate
 
-#: bytes per volume cell while matching: costs (1) + their transposed copy (1) + sum (2) + column sums (2)
-BYTES_PER_CELL = 6
+#: bytes per volume cell while matching: costs (1) + sum (2) + column sums (2), see sgm.aggregate
+BYTES_PER_CELL = 5
 
 
 def grey(image: np.ndarray) -> np.ndarray:

@@ -16,8 +16,8 @@ How it stays fast without compiled code:
   path's y-component (one memory move per step). Paths that advance the same way (shifts −1, 0, 1, …)
   share one contiguous (n, D, N) state array, so each operation is one NumPy call for all of them.
 * NumPy's minimum against a scalar does not use its SIMD loop; the constant P2 is a full array.
-* Column sweeps work on a transposed copy (W, D, H) of the volume, where a column is contiguous too,
-  and add their sums back one label plane at a time (OpenCV's cache-blocked transpose).
+* Column sweeps read the volume in transposed blocks (B, D, H), where a column is contiguous too, and
+  add their sums back one label plane at a time (OpenCV's cache-blocked transpose).
 
 Costs are uint8 (0..127) and so are the path states (they never exceed 127 + P2 ≤ 254, see
 ``_Sweep``); the sum S stays below 16·254, so it is int16. Narrow types are the speed: every step is
@@ -55,22 +55,28 @@ class SgmPenalties:
 
 def _edge_penalties(image: np.ndarray | None, shifts, along_x: bool, reverse: bool,
                     penalties: SgmPenalties) -> np.ndarray | None:
-    """P2 per path and pixel, shape (n, H, W) uint8, or None for a constant P2.
+    """P2 per step, path and pixel, uint8, or None for a constant P2.
 
-    Path k steps from pixel p − r to p with r = (±1, shift_k) for column sweeps (x-component ±1),
-    r = (shift_k, ±1) for row sweeps.
+    Laid out for the sweep: (W, n, H) for column sweeps, (H, n, W) for row sweeps, so each step reads
+    one contiguous (n, N) slice. Path k steps from pixel p − r to p with r = (±1, shift_k) for column
+    sweeps (x-component ±1), r = (shift_k, ±1) for row sweeps. ``image`` is uint8 grey: |ΔI| is an
+    absolute difference and P2(|ΔI|) a 256-entry table.
     """
+    import cv2
+
     if image is None or penalties.gamma <= 0:
         return None
     sign = -1 if reverse else 1
-    out = np.empty((len(shifts),) + image.shape, np.uint8)
-    padded = np.pad(image, 2, mode="edge")
     h, w = image.shape
+    table = np.maximum(penalties.p1 + 1, np.round(penalties.p2 * penalties.gamma
+                                                  / (penalties.gamma + np.arange(256)))).astype(np.uint8)
+    out = np.empty((w, len(shifts), h) if along_x else (h, len(shifts), w), np.uint8)
+    padded = cv2.copyMakeBorder(image, 2, 2, 2, 2, cv2.BORDER_REPLICATE)
     for k, shift in enumerate(shifts):
         dy, dx = (shift, sign) if along_x else (sign, shift)
         predecessor = padded[2 - dy: 2 - dy + h, 2 - dx: 2 - dx + w]
-        edge = np.abs(image - predecessor)
-        out[k] = np.maximum(penalties.p1 + 1, np.round(penalties.p2 * penalties.gamma / (penalties.gamma + edge)))
+        p2 = cv2.LUT(cv2.absdiff(image, predecessor), table)
+        out[:, k, :] = cv2.transpose(p2) if along_x else p2
     return out
 
 
@@ -122,33 +128,40 @@ class _Sweep:
                 state[k, :, shift:] = 0
 
 
-def _transpose_planes(volume: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """(A, D, B) -> (B, D, A), one label plane at a time (OpenCV's blocked transpose is 3× NumPy's)."""
+_BLOCK = 64  # columns transposed at a time for the column sweeps
+
+
+def _column_block(costs: np.ndarray, x0: int, x1: int) -> np.ndarray:
+    """Columns x0..x1 of an (H, D, W) volume as a (x1 − x0, D, H) block, one label plane at a time
+    (OpenCV's cache-blocked transpose is 3× NumPy's strided copy)."""
     import cv2
 
-    a, labels, b = volume.shape
-    out = np.empty((b, labels, a), volume.dtype) if out is None else out
+    h, labels, _ = costs.shape
+    block = np.empty((x1 - x0, labels, h), costs.dtype)
     for d in range(labels):
-        out[:, d, :] = cv2.transpose(np.ascontiguousarray(volume[:, d, :]))
-    return out
+        block[:, d, :] = cv2.transpose(np.ascontiguousarray(costs[:, d, x0:x1]))
+    return block
 
 
 def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np.ndarray | None) -> np.ndarray:
     """Paths with x-component ±1: sweep the columns forwards and backwards; returns their sum (W, D, H).
 
-    The sweeps work on the transposed volume (W, D, H), where a column is a contiguous (D, H) block.
+    The sweeps read the volume in transposed blocks of columns (B, D, H), where a column is a
+    contiguous (D, H) slab; a transposed copy of the whole volume would cost another byte per cell.
     """
     h, labels, w = costs.shape
-    columns = _transpose_planes(costs)
     sums = np.zeros((w, labels, h), np.int16)
+    starts = list(range(0, w, _BLOCK))
     for reverse in (False, True):
         sweep = _Sweep(shifts, labels, h, penalties.p1, penalties.p2)
         p2 = _edge_penalties(image, shifts, True, reverse, penalties)
-        p2 = None if p2 is None else np.ascontiguousarray(p2.transpose(2, 0, 1))  # (W, n, H): one slice a step
-        for x in (range(w - 1, -1, -1) if reverse else range(w)):
-            state = sweep.step(columns[x], None if p2 is None else p2[x])
-            sums[x] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
-            sweep.advance()
+        for x0 in (reversed(starts) if reverse else starts):
+            x1 = min(x0 + _BLOCK, w)
+            block = _column_block(costs, x0, x1)
+            for x in (range(x1 - 1, x0 - 1, -1) if reverse else range(x0, x1)):
+                state = sweep.step(block[x - x0], None if p2 is None else p2[x])
+                sums[x] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
+                sweep.advance()
     return sums
 
 
@@ -165,7 +178,6 @@ def _row_sweeps(costs: np.ndarray, total: np.ndarray, shifts, penalties: SgmPena
     for reverse in (False, True):
         sweep = _Sweep(shifts, labels, w, penalties.p1, penalties.p2)
         p2 = _edge_penalties(image, shifts, False, reverse, penalties)
-        p2 = None if p2 is None else np.ascontiguousarray(p2.transpose(1, 0, 2))  # (H, n, W)
         for y in (range(h - 1, -1, -1) if reverse else range(h)):
             state = sweep.step(costs[y], None if p2 is None else p2[y])
             total[y] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
@@ -208,8 +220,8 @@ def aggregate(costs: np.ndarray, *, paths: int = 8, penalties: SgmPenalties = Sg
     image : ndarray, shape (H, W), optional
         Reference intensities (grey levels) for the edge-adapted P2 (needed when ``penalties.gamma`` > 0).
 
-    Memory: the result (2 bytes per cell) plus a transposed copy of the costs (1) and the column
-    sweeps' sum (2) while they run: 2.5× an int16 volume of the same shape, besides the input.
+    Memory: the result (2 bytes per cell) and the column sweeps' sum (2), besides the input costs (1):
+    5 bytes per cell, 2.5× an int16 volume of the same shape.
     """
     if paths not in PATH_SETS:
         raise ValueError(f"paths must be 4, 8 or 16, got {paths}")
@@ -221,7 +233,7 @@ def aggregate(costs: np.ndarray, *, paths: int = 8, penalties: SgmPenalties = Sg
     if penalties.gamma > 0:
         if image is None:
             raise ValueError("an edge-adapted P2 needs the reference image")
-        grey = np.asarray(image, np.float32)
+        grey = np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
     column_shifts, row_shifts = PATH_SETS[paths]
     h, labels, w = costs.shape
     padded = np.empty((h, labels, pad[0] + w + pad[1]), np.int16)

@@ -88,17 +88,15 @@ def render_board_views(board: Checkerboard, poses: list[Pose], cameras: dict, ca
                        folder: str = "calibration_images") -> dict[str, np.ndarray]:
     """Render each board pose into each camera; returns images keyed ``folder/CAMERA_NN.png``.
 
-    ``camera_poses`` are camera_from_world; the board is rendered alone in front of a dim background
-    so that the detector sees what a real calibration capture shows.
+    ``camera_poses`` are camera_from_world; the board is rendered alone in front of a black
+    background (its white margin separates it, as on a real capture against a dark room).
     """
     from concurrent.futures import ThreadPoolExecutor
 
     def render_one(index: int) -> dict[str, np.ndarray]:
+        # the board alone against a dark background: rays that miss cost nothing to shade
         scene = Scene(seed=seed + index)
         board.add_to(scene, poses[index])
-        backdrop_z = 4000.0
-        scene.add(*quad([[-1e4, -1e4, backdrop_z], [1e4, -1e4, backdrop_z], [1e4, 1e4, backdrop_z],
-                         [-1e4, 1e4, backdrop_z]]), Material(albedo=0.25, contrast=0.0))
         return {name: render_pinhole(scene, camera, camera_poses[name], samples=samples, with_depth=False)[0]
                 for name, camera in cameras.items()}
 

@@ -46,7 +46,8 @@ class IciParameters:
     noise: float = 1.0
     distortion: float = 1.0
     samples: int = 2  # rays per pixel across the belt (anti-aliasing)
-    intrinsics_boards: int = 8
+    intrinsics_boards: int = 12
+    board_tilt_deg: float = 40.0  # largest tilt of the intrinsics board views
     transport_positions: tuple[int, ...] = (0, 80, 160, 240, 320)
 
 
@@ -201,7 +202,7 @@ def simulate_ici(p: IciParameters) -> Sample:
     board = Checkerboard((9, 6), 8.0)
     sensor_pose = {"sensor": Pose.identity()}
     intrinsics = board_poses(rng, board, count=p.intrinsics_boards, distance_mm=(210, 290),
-                             look_at=[0, 0, 1], tilt_deg=30, spread_mm=25)
+                             look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32)
     sample.images.update(render_board_views(board, intrinsics, {"sensor": cam.camera}, sensor_pose, rng,
                                             noise=p.noise, seed=p.seed + 11, folder="calibration_images/intrinsics"))
     basis, origin = _stage_frame(cam, p.distance_mm)

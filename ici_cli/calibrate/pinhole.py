@@ -1,0 +1,215 @@
+"""Pinhole cameras and rigs from board detections: per-camera calibration, then stereo with the
+intrinsics fixed (joint refinement optional, guarded), per-view errors and outlier rejection."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ici_cli.calibrate.boards import Detection
+from ici_cli.cameras import PinholeCamera
+from ici_cli.rig import Pose, Rig, StereoPair
+
+log = logging.getLogger(__name__)
+
+
+class CalibrationFailed(ValueError):
+    """Too few usable views, or a result that fails its sanity check."""
+
+
+@dataclass
+class CameraCalibration:
+    """Intrinsics of one camera and how well they explain its views."""
+
+    camera: PinholeCamera
+    rms_px: float
+    per_view_rms_px: dict[str, float]
+    rejected: dict[str, str] = field(default_factory=dict)
+    board_poses: dict[str, Pose] = field(default_factory=dict)  # camera_from_board per view
+
+
+@dataclass
+class PairCalibration:
+    """Relative pose of two cameras: X_other = R · X_reference + t (mm)."""
+
+    pose: Pose
+    rms_px: float
+    per_view_rms_px: dict[str, float]
+    frames: list[str]
+    joint: bool = False
+
+    @property
+    def baseline_mm(self) -> float:
+        return float(np.linalg.norm(self.pose.t))
+
+
+def _arrays(detections: list[Detection]):
+    objects = [d.points.astype(np.float32).reshape(-1, 1, 3) for d in detections]
+    images = [d.pixels.astype(np.float32).reshape(-1, 1, 2) for d in detections]
+    return objects, images
+
+
+def calibrate_camera(detections: dict[str, Detection], *, flags: int = 0, reject_factor: float = 3.0,
+                     reject_floor_px: float = 1.0, min_views: int = 3) -> CameraCalibration:
+    """Intrinsics and distortion (k1, k2, p1, p2, k3) from board detections keyed by view name.
+
+    Views whose RMS reprojection error exceeds ``max(reject_factor × median, reject_floor_px)`` are
+    dropped one at a time (worst first) and the camera recalibrated, while at least ``min_views``
+    remain; the report names every rejected view and why.
+    """
+    import cv2
+
+    names = sorted(detections)
+    if len(names) < min_views:
+        raise CalibrationFailed(f"the board was found in {len(names)} views; at least {min_views} are needed")
+    sizes = {detections[n].image_size for n in names}
+    if len(sizes) > 1:
+        raise CalibrationFailed(f"views differ in size: {sorted(sizes)}")
+    size = sizes.pop()
+    rejected: dict[str, str] = {}
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    while True:
+        objects, images = _arrays([detections[n] for n in names])
+        rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
+            objects, images, size, None, None, flags=flags, criteria=criteria)
+        per_view = per_view.ravel()
+        worst = int(np.argmax(per_view))
+        limit = max(reject_factor * float(np.median(per_view)), reject_floor_px)
+        if per_view[worst] <= limit or len(names) <= min_views:
+            break
+        rejected[names[worst]] = f"reprojection error {per_view[worst]:.2f} px > {limit:.2f} px"
+        log.info("rejected view %s: %s", names[worst], rejected[names[worst]])
+        names.pop(worst)
+    poses = {n: Pose(cv2.Rodrigues(r)[0], t.ravel()) for n, r, t in zip(names, rvecs, tvecs)}
+    return CameraCalibration(PinholeCamera(K, dist.ravel()[:5], size), float(rms),
+                             {n: float(e) for n, e in zip(names, per_view)}, rejected, poses)
+
+
+def _common(a: Detection, b: Detection) -> tuple[Detection, Detection] | None:
+    """The corners both views found (ChArUco boards may be partly hidden), same order."""
+    if a.ids.shape == b.ids.shape and np.array_equal(a.ids, b.ids):
+        return a, b
+    common, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+    if common.size < 6:
+        return None
+    return (Detection(a.pixels[ia], a.points[ia], common, a.image_size),
+            Detection(b.pixels[ib], b.points[ib], common, b.image_size))
+
+
+def calibrate_pair(reference: dict[str, Detection], other: dict[str, Detection], reference_camera: PinholeCamera,
+                   other_camera: PinholeCamera, *, joint: bool = False, reject_factor: float = 3.0,
+                   reject_floor_px: float = 1.0, min_views: int = 3) -> tuple[PairCalibration, dict[str, str],
+                                                                              PinholeCamera, PinholeCamera]:
+    """Pose of ``other`` relative to ``reference`` from the frames both saw, intrinsics fixed.
+
+    With ``joint`` the intrinsics are refined too, but the joint result is kept only if it does not
+    move the baseline by more than 2 % or raise the RMS (a joint run has converged to a wrong baseline
+    before, NOTES.md §5); otherwise the fixed-intrinsics result stands. Returns the pair, the rejected
+    frames, and the (possibly refined) cameras.
+    """
+    import cv2
+
+    frames = sorted(set(reference) & set(other))
+    pairs = {}
+    for f in frames:
+        common = _common(reference[f], other[f])
+        if common is not None:
+            pairs[f] = common
+    frames = sorted(pairs)
+    if len(frames) < min_views:
+        raise CalibrationFailed(f"both cameras saw the board in {len(frames)} frames; at least {min_views} are needed")
+    rejected: dict[str, str] = {}
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+    def run(names, flags, cam_a, cam_b):
+        objects, images_a = _arrays([pairs[n][0] for n in names])
+        _, images_b = _arrays([pairs[n][1] for n in names])
+        R = np.eye(3)
+        T = np.zeros((3, 1))
+        rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = cv2.stereoCalibrateExtended(
+            objects, images_a, images_b, cam_a.K.copy(), cam_a.distortion.copy(), cam_b.K.copy(),
+            cam_b.distortion.copy(), cam_a.image_size, R, T, flags=flags, criteria=criteria)
+        return rms, K1, D1, K2, D2, R, T, per_view.reshape(len(names), 2)
+
+    names = list(frames)
+    while True:
+        rms, _, _, _, _, R, T, per_view = run(names, cv2.CALIB_FIX_INTRINSIC, reference_camera, other_camera)
+        view_rms = np.sqrt((per_view**2).mean(axis=1))
+        worst = int(np.argmax(view_rms))
+        limit = max(reject_factor * float(np.median(view_rms)), reject_floor_px)
+        if view_rms[worst] <= limit or len(names) <= min_views:
+            break
+        rejected[names[worst]] = f"stereo reprojection error {view_rms[worst]:.2f} px > {limit:.2f} px"
+        names.pop(worst)
+    result = PairCalibration(Pose(R, T.ravel()), float(rms), {n: float(e) for n, e in zip(names, view_rms)}, names)
+    cam_a, cam_b = reference_camera, other_camera
+    if joint:
+        j = run(names, cv2.CALIB_USE_INTRINSIC_GUESS, reference_camera, other_camera)
+        joint_pose = Pose(j[5], j[6].ravel())
+        change = abs(np.linalg.norm(joint_pose.t) - result.baseline_mm) / result.baseline_mm
+        if change <= 0.02 and j[0] <= result.rms_px * 1.0001:
+            size = reference_camera.image_size
+            cam_a = PinholeCamera(j[1], j[2].ravel()[:5], size)
+            cam_b = PinholeCamera(j[3], j[4].ravel()[:5], other_camera.image_size)
+            view_rms = np.sqrt((j[7] ** 2).mean(axis=1))
+            result = PairCalibration(joint_pose, float(j[0]), {n: float(e) for n, e in zip(names, view_rms)},
+                                     names, joint=True)
+        else:
+            log.warning("joint refinement rejected (baseline changed %.1f %%, RMS %.3f vs %.3f px); "
+                        "keeping the fixed-intrinsics result", 100 * change, j[0], result.rms_px)
+    return result, rejected, cam_a, cam_b
+
+
+def default_pairs(cameras: list[str]) -> dict[str, tuple[str, str]]:
+    """Named pairs of a rig: (reference, right) = horizontal, (reference, bottom) = vertical for a 2×2
+    rig named that way; otherwise the reference with each other camera, 'main' for a single pair."""
+    reference = cameras[0]
+    others = cameras[1:]
+    if set(others) >= {"right", "bottom"}:
+        return {"horizontal": (reference, "right"), "vertical": (reference, "bottom")}
+    if len(others) == 1:
+        return {"main": (reference, others[0])}
+    return {f"{reference}-{o}": (reference, o) for o in others}
+
+
+@dataclass
+class RigCalibration:
+    """Everything ``calibrate_rig`` found, for the calibration file and the report."""
+
+    cameras: dict[str, CameraCalibration]
+    pairs: dict[str, PairCalibration]
+    rig: Rig
+    rejected_pairs: dict[str, dict[str, str]]
+    final_cameras: dict[str, PinholeCamera]
+
+
+def calibrate_rig(detections: dict[str, dict[str, Detection]], pairs: dict[str, tuple[str, str]], *,
+                  joint: bool = False, reject_factor: float = 3.0) -> RigCalibration:
+    """Calibrate every camera, then every named pair; poses relative to the first pair's reference.
+
+    ``detections`` maps camera name → frame name → detection; the first camera is the reference.
+    """
+    names = list(detections)
+    reference = names[0]
+    singles = {n: calibrate_camera(detections[n], reject_factor=reject_factor) for n in names}
+    finals = {n: singles[n].camera for n in names}
+    results, rejected = {}, {}
+    poses = {reference: Pose.identity()}
+    for pair_name, (a, b) in pairs.items():
+        pair, dropped, cam_a, cam_b = calibrate_pair(detections[a], detections[b], finals[a], finals[b], joint=joint,
+                                                     reject_factor=reject_factor)
+        results[pair_name], rejected[pair_name] = pair, dropped
+        finals[a], finals[b] = cam_a, cam_b
+        if a == reference:
+            poses[b] = pair.pose
+        elif b == reference:
+            poses[a] = pair.pose.inverse()
+        elif a in poses:
+            poses[b] = pair.pose.compose(poses[a])
+    missing = [n for n in names if n not in poses]
+    if missing:
+        raise CalibrationFailed(f"no pair links camera(s) {', '.join(missing)} to the reference {reference}")
+    rig = Rig(reference, poses, {name: StereoPair(a, b) for name, (a, b) in pairs.items()})
+    return RigCalibration(singles, results, rig, rejected, finals)

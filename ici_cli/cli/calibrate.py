@@ -1,0 +1,193 @@
+"""``ici calibrate``: pinhole rigs from board images, the multi-line-scan transport, foreign formats.
+
+* ``ici calibrate stereo|rig --camera NAME=GLOB ... -o calib.json``
+* ``ici calibrate ici --intrinsics GLOB --transport positions.json ... -o calib.json``
+* ``ici calibrate import FILE -o calib.json`` / ``ici calibrate export calib.json -o FILE``
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import click
+
+from ici_cli.cli.common import ListOf, emit, overwrite_option
+
+
+def board_options(function):
+    """The board geometry options shared by every subcommand that detects a board."""
+    options = [
+        click.option("--board", type=click.Choice(["chessboard", "charuco"]), default="chessboard",
+                     show_default=True, help="Board type."),
+        click.option("--inner-corners", type=ListOf(int), default="9,6", show_default=True,
+                     help="Chessboard inner corners, columns,rows (e.g. 9x6)."),
+        click.option("--square-mm", type=float, default=30.0, show_default=True, help="Square size, mm."),
+        click.option("--squares", type=ListOf(int), default="5,7", show_default=True,
+                     help="ChArUco squares, columns,rows."),
+        click.option("--marker-mm", type=float, default=20.0, show_default=True, help="ChArUco marker size, mm."),
+        click.option("--dictionary", default="DICT_6X6_250", show_default=True, help="ChArUco ArUco dictionary."),
+        click.option("--legacy/--no-legacy", default=False, show_default=True,
+                     help="ChArUco boards with an even row count in the layout before OpenCV 4.6."),
+    ]
+    for option in reversed(options):
+        function = option(function)
+    return function
+
+
+def make_board(board, inner_corners, square_mm, squares, marker_mm, dictionary, legacy):
+    from ici_cli.calibrate.boards import CharucoBoard, Chessboard
+
+    if board == "chessboard":
+        if len(inner_corners) != 2 or min(inner_corners) < 2:
+            raise click.BadParameter("expected two numbers of at least 2, e.g. 9x6", param_hint="--inner-corners")
+        return Chessboard(tuple(inner_corners), square_mm)
+    if len(squares) != 2 or min(squares) < 2:
+        raise click.BadParameter("expected two numbers of at least 2, e.g. 5x7", param_hint="--squares")
+    return CharucoBoard(tuple(squares), square_mm, marker_mm, dictionary, legacy)
+
+
+def frame_of(path: Path) -> str:
+    """The frame a file belongs to: the last number in its name (left07.png and right07.png → '7')."""
+    numbers = re.findall(r"\d+", path.stem)
+    return str(int(numbers[-1])) if numbers else path.stem
+
+
+def detect_all(board, files: list[Path], label: str):
+    """Detect the board in every file; returns (detections by frame, list of files where it was not found)."""
+    from tqdm import tqdm
+
+    from ici_cli.errors import InputError
+    from ici_cli.io.images import read_image
+
+    found, missed, sizes = {}, [], {}
+    for path in tqdm(files, desc=f"detect {label}", unit="image", leave=False, disable=None):
+        image = read_image(path)
+        size = (image.shape[1], image.shape[0])
+        if sizes and size not in sizes:
+            first = next(iter(sizes.values()))
+            raise InputError(f"image is {size[0]}x{size[1]} but {first.name} is "
+                             f"{next(iter(sizes))[0]}x{next(iter(sizes))[1]}", path=path)
+        sizes.setdefault(size, path)
+        frame = frame_of(path)
+        if frame in found:
+            raise InputError(f"two images of camera {label} belong to frame {frame}", path=path)
+        try:
+            detection = board.detect(image)
+        except ValueError as exc:
+            raise InputError(str(exc), path=path) from exc
+        if detection is None:
+            missed.append(str(path))
+        else:
+            found[frame] = detection
+    return found, missed
+
+
+def _camera_specs(specs: tuple[str, ...]) -> dict[str, list[Path]]:
+    from ici_cli.io.images import expand_inputs
+
+    cameras = {}
+    for spec in specs:
+        if "=" not in spec:
+            raise click.BadParameter(f"{spec!r}: expected NAME=GLOB", param_hint="--camera")
+        name, pattern = spec.split("=", 1)
+        if name in cameras:
+            raise click.BadParameter(f"camera {name!r} given twice", param_hint="--camera")
+        cameras[name] = expand_inputs(pattern)
+    return cameras
+
+
+def _pair_specs(specs: tuple[str, ...], cameras: list[str]) -> dict[str, tuple[str, str]] | None:
+    if not specs:
+        return None
+    pairs = {}
+    for spec in specs:
+        match = re.fullmatch(r"([\w-]+)=([\w-]+),([\w-]+)", spec)
+        if not match or match.group(2) not in cameras or match.group(3) not in cameras:
+            raise click.BadParameter(f"{spec!r}: expected NAME=REFERENCE,OTHER with cameras from --camera",
+                                     param_hint="--pair")
+        pairs[match.group(1)] = (match.group(2), match.group(3))
+    return pairs
+
+
+@click.group()
+def calibrate() -> None:
+    """Calibrate rigs from board images, or import / export calibrations in other formats."""
+
+
+def _rig_command(kind: str):
+    @click.command(kind, context_settings={"show_default": True})
+    @click.option("--camera", "camera_specs", multiple=True, required=True,
+                  help="NAME=GLOB: the board images of one camera (repeat; the first is the reference). "
+                       "Images are matched across cameras by the last number in their file names.")
+    @click.option("--pair", "pair_specs", multiple=True,
+                  help="NAME=REFERENCE,OTHER (repeat). Default: 'main' for two cameras; 'horizontal' and "
+                       "'vertical' for cameras named reference, right, bottom.")
+    @board_options
+    @click.option("--joint/--no-joint", default=False,
+                  help="Refine the intrinsics in the stereo step too (kept only if it passes a sanity check).")
+    @click.option("--reject-factor", type=float, default=3.0,
+                  help="Reject views whose reprojection error exceeds this × the median (and 1 px).")
+    @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration file (JSON).")
+    @overwrite_option
+    @click.pass_context
+    def command(ctx, camera_specs, pair_specs, board, inner_corners, square_mm, squares, marker_mm, dictionary,
+                legacy, joint, reject_factor, output, overwrite):
+        from ici_cli.calibrate.pinhole import CalibrationFailed, calibrate_rig, default_pairs
+        from ici_cli.errors import InputError, OutputExists, ProcessingError
+        from ici_cli.io.calibration import write_calibration
+        from ici_cli.io.manifest import sha256_file
+        from ici_cli.rig import Calibration
+
+        if Path(output).exists() and not overwrite:
+            raise OutputExists("exists; pass --overwrite to replace it", path=output)
+        cameras = _camera_specs(camera_specs)
+        if kind == "stereo" and len(cameras) != 2:
+            raise click.UsageError("calibrate stereo needs exactly two --camera options (use 'rig' for more)")
+        if len(cameras) < 2:
+            raise click.UsageError("a rig needs at least two --camera options")
+        pairs = _pair_specs(pair_specs, list(cameras)) or default_pairs(list(cameras))
+        board_model = make_board(board, inner_corners, square_mm, squares, marker_mm, dictionary, legacy)
+        detections, missed = {}, {}
+        for name, files in cameras.items():
+            detections[name], missed[name] = detect_all(board_model, files, name)
+        if not any(detections.values()):
+            raise ProcessingError("the board was found in no image; check --board and its geometry")
+        try:
+            result = calibrate_rig(detections, pairs, joint=joint, reject_factor=reject_factor)
+        except CalibrationFailed as exc:
+            raise ProcessingError(str(exc)) from exc
+        report = {
+            "board": board_model.describe(),
+            "cameras": {n: {"rms_px": round(c.rms_px, 4), "views": len(c.per_view_rms_px),
+                            "per_view_rms_px": {k: round(v, 4) for k, v in c.per_view_rms_px.items()},
+                            "rejected": c.rejected, "not_found": missed[n]} for n, c in result.cameras.items()},
+            "pairs": {n: {"rms_px": round(p.rms_px, 4), "baseline_mm": round(p.baseline_mm, 4), "frames": len(p.frames),
+                          "joint": p.joint, "rejected": result.rejected_pairs[n],
+                          "per_view_rms_px": {k: round(v, 4) for k, v in p.per_view_rms_px.items()}}
+                      for n, p in result.pairs.items()},
+        }
+        inputs = [{"path": str(p), "sha256": sha256_file(p)} for files in cameras.values() for p in files]
+        calibration = Calibration(result.final_cameras, {"rig": result.rig}, {},
+                                  {"source": f"ici calibrate {kind}", "report": report, "inputs": inputs})
+        try:
+            write_calibration(output, calibration, overwrite=overwrite)
+        except OSError as exc:
+            raise InputError(f"cannot write ({exc.strerror})", path=output) from exc
+        lines = [f"calibrated {len(cameras)} cameras into {output}"]
+        for name, c in report["cameras"].items():
+            lines.append(f"  {name}: RMS {c['rms_px']} px over {c['views']} views"
+                         + (f", rejected {len(c['rejected'])}" if c["rejected"] else "")
+                         + (f", board not found in {len(c['not_found'])}" if c["not_found"] else ""))
+        for name, p in report["pairs"].items():
+            lines.append(f"  pair {name}: RMS {p['rms_px']} px over {p['frames']} frames, baseline {p['baseline_mm']} mm")
+        emit(ctx, {"output": output, "report": report}, lines)
+
+    command.__doc__ = (f"Calibrate a {'stereo pair' if kind == 'stereo' else 'rig of N cameras'} from board images."
+                       "\n\nEach camera is calibrated alone (outlier views rejected), then each pair with "
+                       "stereoCalibrate and the intrinsics fixed.")
+    return command
+
+
+calibrate.add_command(_rig_command("stereo"))
+calibrate.add_command(_rig_command("rig"))
