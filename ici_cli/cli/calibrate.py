@@ -191,3 +191,116 @@ def _rig_command(kind: str):
 
 calibrate.add_command(_rig_command("stereo"))
 calibrate.add_command(_rig_command("rig"))
+
+
+@calibrate.command("ici", context_settings={"show_default": True})
+@click.option("--intrinsics", "intrinsics_glob", required=True,
+              help="Area-mode images of the board in varied poses (glob or folder).")
+@click.option("--transport", "positions_path", required=True, type=click.Path(dir_okay=False),
+              help="positions.json: image name → trigger count of each image of the board lying on the stage "
+                   "(names relative to the file's folder).")
+@board_options
+@click.option("--capture", "capture_path", type=click.Path(dir_okay=False), default=None,
+              help="A capture whose sidecar gives the sensor rows, column offset and width.")
+@click.option("--sensor-rows", type=ListOf(float), default=None, help="Sensor rows read out (instead of --capture).")
+@click.option("--column-offset", type=int, default=0, help="Sensor column of capture column 0 (with --sensor-rows).")
+@click.option("--width", type=int, default=0, help="Capture width in px (with --sensor-rows; 0 = to the sensor edge).")
+@click.option("--board-thickness-mm", type=float, default=0.0, help="Board thickness: the stage lies this far below its face.")
+@click.option("--reject-factor", type=float, default=3.0, help="Reject intrinsics views above this × the median error.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration file (JSON).")
+@overwrite_option
+@click.pass_context
+def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, square_mm, squares, marker_mm, dictionary,
+                  legacy, capture_path, sensor_rows, column_offset, width, board_thickness_mm, reject_factor, output,
+                  overwrite):
+    """Calibrate a multi-line-scan camera: intrinsics, transport direction, step per trigger, stage plane.
+
+    Intrinsics and distortion come from area-mode images of a board in varied poses; the transport
+    from area-mode images of a board lying on the stage after known trigger counts.
+    """
+    import json
+
+    import numpy as np
+
+    from ici_cli.calibrate.linescan import calibrate_transport
+    from ici_cli.calibrate.pinhole import CalibrationFailed, calibrate_camera
+    from ici_cli.cameras import MultiLineScanCamera
+    from ici_cli.errors import InputError, OutputExists, ProcessingError
+    from ici_cli.io.calibration import write_calibration
+    from ici_cli.io.capture import read_capture
+    from ici_cli.io.images import expand_inputs
+    from ici_cli.io.manifest import sha256_file
+    from ici_cli.rig import Calibration
+
+    if Path(output).exists() and not overwrite:
+        raise OutputExists("exists; pass --overwrite to replace it", path=output)
+    if (capture_path is None) == (sensor_rows is None):
+        raise click.UsageError("give either --capture or --sensor-rows")
+    positions_file = Path(positions_path)
+    try:
+        document = json.loads(positions_file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such positions file", path=positions_file) from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"not a readable JSON positions file ({exc})", path=positions_file) from exc
+    positions = document.get("positions", document) if isinstance(document, dict) else None
+    if not isinstance(positions, dict) or not positions:
+        raise InputError('expected {"positions": {"IMAGE": TRIGGERS, ...}}', path=positions_file)
+    for name, value in positions.items():
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"positions.{name}: expected a whole number of triggers, got {value!r}", path=positions_file)
+        if not (positions_file.parent / name).is_file():
+            raise InputError(f"names {name}, which does not exist in {positions_file.parent}", path=positions_file)
+    if len(positions) < 3:
+        raise InputError(f"names {len(positions)} positions; at least 3 are needed", path=positions_file)
+    if len(set(positions.values())) == 1:
+        raise InputError("every position has the same trigger count: the transport cannot be measured",
+                         path=positions_file)
+    board_model = make_board(board, inner_corners, square_mm, squares, marker_mm, dictionary, legacy)
+    intrinsics_files = expand_inputs(intrinsics_glob)
+    views, missed = detect_all(board_model, intrinsics_files, "intrinsics")
+    if not views:
+        raise ProcessingError(f"the board was found in none of the {len(intrinsics_files)} intrinsics images")
+    transport_files = [positions_file.parent / n for n in positions]
+    stage, stage_missed = detect_all(board_model, transport_files, "transport")
+    by_name = {path.name: stage.get(frame_of(path)) for path in transport_files}
+    try:
+        single = calibrate_camera(views, reject_factor=reject_factor)
+        found = {n: d for n, d in by_name.items() if d is not None}
+        transport = calibrate_transport(single.camera, found, {n: positions[n] for n in found},
+                                        board_thickness_mm=board_thickness_mm)
+    except CalibrationFailed as exc:
+        raise ProcessingError(str(exc)) from exc
+    if capture_path is not None:
+        capture = read_capture(capture_path)
+        rows, offset, capture_width = capture.sensor_rows, capture.column_offset, capture.width
+    else:
+        rows, offset, capture_width = tuple(sensor_rows), column_offset, width
+    try:
+        line_scan = MultiLineScanCamera(single.camera, rows, transport.transport_direction, transport.step_mm, offset,
+                                        capture_width, transport.stage_plane)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    angle = float(np.degrees(np.arccos(np.clip(abs(transport.transport_direction[1]), -1, 1))))
+    report = {
+        "board": board_model.describe(),
+        "intrinsics": {"rms_px": round(single.rms_px, 4), "views": len(single.per_view_rms_px),
+                       "rejected": single.rejected, "not_found": missed},
+        "transport": {"direction": [round(float(v), 7) for v in transport.transport_direction],
+                      "angle_to_sensor_columns_deg": round(angle, 4), "step_mm": round(transport.step_mm, 7),
+                      "rms_px": round(transport.rms_px, 4), "line_residual_mm": round(transport.line_residual_mm, 4),
+                      "per_image_rms_px": {k: round(v, 4) for k, v in transport.per_image_rms_px.items()},
+                      "not_found": stage_missed},
+        "stage_plane": {"normal": [round(float(v), 7) for v in transport.stage_plane.normal],
+                        "distance_mm": round(transport.stage_plane.distance_mm, 4)},
+    }
+    inputs = [{"path": str(p), "sha256": sha256_file(p)} for p in [*intrinsics_files, positions_file, *transport_files]]
+    write_calibration(output, Calibration({}, {}, {"ici": line_scan},
+                                          {"source": "ici calibrate ici", "report": report, "inputs": inputs}),
+                      overwrite=overwrite)
+    lines = [f"calibrated the line-scan camera into {output}",
+             f"  intrinsics: RMS {report['intrinsics']['rms_px']} px over {report['intrinsics']['views']} views",
+             f"  transport: t = {report['transport']['direction']}, {report['transport']['step_mm']} mm/trigger, "
+             f"RMS {report['transport']['rms_px']} px over {len(found)} positions",
+             f"  stage plane: n = {report['stage_plane']['normal']}, {report['stage_plane']['distance_mm']} mm"]
+    emit(ctx, {"output": output, "report": report}, lines)

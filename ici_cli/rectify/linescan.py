@@ -1,0 +1,148 @@
+"""Virtual-image-plane rectification of a multi-line-scan stack (seed 000, slides 9–14; docs/geometry.md).
+
+Rotate the camera about its centre onto a virtual image plane I' parallel to the transport t, with
+the least rotation and the same focal length: rows of R are x' = y' × z', y' = t,
+z' = normalize(e_z − (e_z·t)·t). In I' a point's track has constant u' and v' growing linearly with
+the trigger count. For each recorded sensor row v_i, its pixels are undistorted and mapped into I';
+the rectified view samples equidistant u' shared by all views and pulls each back to a sub-pixel
+column of the recorded row. Each view is then shifted along the trigger axis by its offset for the
+stage plane, so that the stage is at disparity 0 in every view and the remaining disparity between
+views is proportional to the height above the stage.
+
+Rectified view i, trigger k, column j shows capture view i at trigger k + offset_i(j), sub-pixel
+column c_i(j); one bilinear remap per view does both steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ici_cli.cameras import MultiLineScanCamera, PinholeCamera, Plane, unproject
+
+
+def virtual_rotation(transport_direction: np.ndarray) -> np.ndarray:
+    """Rows x', y', z' of the rotation from the camera frame onto the virtual plane parallel to t."""
+    t = np.asarray(transport_direction, np.float64)
+    t = t / np.linalg.norm(t)
+    z = np.array([0.0, 0.0, 1.0]) - t[2] * t
+    z /= np.linalg.norm(z)
+    return np.stack([np.cross(t, z), t, z])
+
+
+@dataclass
+class LineScanRectification:
+    """Everything needed to rectify a stack and to turn its disparities into heights.
+
+    ``columns`` (L, W') sub-pixel capture column sampled by each rectified column; ``offsets`` (L, W')
+    trigger offset of each rectified column (stage at disparity 0); ``u_virtual`` (W',) the virtual u'
+    of each rectified column (px); ``v_virtual`` (L, W') where each view's row lies in I' there;
+    ``stage_depth`` (W',) Z' of the stage seen by each column (mm); ``baselines`` (L,) each view's
+    baseline relative to the reference view in units of ``unit_px`` of v' (nominal row spacing);
+    ``height_per_disparity`` (W',) mm of height per px of disparity of a unit baseline.
+    """
+
+    reference_view: int
+    columns: np.ndarray
+    offsets: np.ndarray
+    u_virtual: np.ndarray
+    v_virtual: np.ndarray
+    stage_depth: np.ndarray
+    baselines: np.ndarray
+    unit_px: float
+    height_per_disparity: np.ndarray
+    rotation: np.ndarray
+    calibrated: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "reference_view": self.reference_view, "baselines": self.baselines.tolist(), "unit_px": self.unit_px,
+            "calibrated": self.calibrated, "rotation": self.rotation.tolist(),
+            "u_virtual_px": self.u_virtual.tolist(), "stage_depth_mm": self.stage_depth.tolist(),
+            "height_per_disparity_mm": self.height_per_disparity.tolist(),
+            "convention": "rectified view i, trigger k, column j = capture view i at trigger k + offsets[i][j], "
+                          "column columns[i][j]; match the stack with --vertical: x_view = x_ref − d·baseline; "
+                          "height above the stage (mm) = d × height_per_disparity_mm[j]",
+        }
+
+
+def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibrated: bool = True) -> LineScanRectification:
+    """Compute the rectification of a line-scan camera (once per calibration; cheap to store).
+
+    With ``calibrated=False`` the rig is taken as ideal (no distortion, t = (0, 1, 0)): the comparison
+    of seed 000's 'uncalibrated' result.
+    """
+    if cam.stage_plane is None:
+        raise ValueError("the calibration has no stage plane; calibrate the transport first")
+    views = cam.n_views
+    ref = views // 2 if reference_view is None else reference_view
+    if calibrated:
+        camera, t = cam.camera, cam.transport_direction
+    else:
+        camera = PinholeCamera(cam.camera.K, np.zeros(5), cam.camera.image_size)
+        t = np.array([0.0, 1.0, 0.0]) if cam.transport_direction[1] >= 0 else np.array([0.0, -1.0, 0.0])
+    R = virtual_rotation(t)
+    K = cam.camera.K
+    f, cu, cv = K[0, 0], K[0, 2], K[1, 2]
+    fy = K[1, 1]
+    columns = cam.sensor_columns()
+    mapped_u, mapped_v = [], []
+    for row in cam.sensor_rows:
+        rays = unproject(camera, np.stack([columns, np.full(columns.size, row)], axis=1)) @ R.T
+        mapped_u.append(f * rays[:, 0] / rays[:, 2] + cu)
+        mapped_v.append(fy * rays[:, 1] / rays[:, 2] + cv)
+    mapped_u, mapped_v = np.array(mapped_u), np.array(mapped_v)
+    if np.any(np.diff(mapped_u, axis=1) <= 0):
+        raise ValueError("a recorded row does not map monotonically onto the virtual plane")
+    # the u' range every view covers, one rectified column per px
+    start = np.ceil(mapped_u[:, 0].max())
+    stop = np.floor(mapped_u[:, -1].min())
+    u_virtual = np.arange(start, stop + 1)
+    sample_columns = np.array([np.interp(u_virtual, mapped_u[i], columns - cam.column_offset) for i in range(views)])
+    v_virtual = np.array([np.interp(u_virtual, mapped_u[i], mapped_v[i]) for i in range(views)])
+    # stage depth in the virtual frame along each rectified column (the stage contains t = y')
+    normal = R @ (cam.stage_plane.normal if calibrated else np.array([0.0, 0.0, 1.0]))
+    distance = cam.stage_plane.distance_mm if calibrated else float(cam.stage_plane.distance_mm
+                                                                   / cam.stage_plane.normal[2])
+    x_over_z = (u_virtual - cu) / f
+    stage_depth = distance / (normal[0] * x_over_z + normal[2])
+    step = cam.step_mm
+    sign = 1.0 if (R @ t)[1] > 0 else -1.0
+    offsets = sign * (v_virtual - v_virtual[ref]) * stage_depth[None, :] / (fy * step)
+    spacing = np.array(cam.sensor_rows)
+    unit = float(np.median(np.abs(np.diff(spacing)))) if views > 1 else 1.0
+    baselines = (v_virtual - v_virtual[ref]).mean(axis=1) / unit
+    # a unit-baseline disparity d (triggers) means Z'_stage − Z' = d · fy · s / unit, and the height above the
+    # stage is h = (Z'_stage − Z') · distance / Z'_stage (the stage plane in the virtual frame)
+    height_per_disparity = fy * step / unit * (distance / stage_depth)
+    return LineScanRectification(ref, sample_columns, offsets, u_virtual, v_virtual, stage_depth, baselines, unit,
+                                 height_per_disparity, R, calibrated)
+
+
+def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> np.ndarray:
+    """Rectify a capture (L, T, W) into (L, T, W') with one bilinear remap per view.
+
+    Samples outside the capture (at the start and end of the trigger range, where a view's offset
+    reaches beyond the recording) are 0.
+    """
+    import cv2
+
+    views, triggers, _ = images.shape
+    width = rectification.u_virtual.size
+    out = np.empty((views, triggers, width), images.dtype)
+    k = np.arange(triggers, dtype=np.float32)[:, None]
+    for i in range(views):
+        map_x = np.broadcast_to(rectification.columns[i].astype(np.float32)[None, :], (triggers, width))
+        map_y = (k + rectification.offsets[i].astype(np.float32)[None, :]).astype(np.float32)
+        out[i] = cv2.remap(np.ascontiguousarray(images[i]), np.ascontiguousarray(map_x), map_y, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out
+
+
+def rectified_position(rectification: LineScanRectification, view: int, trigger: np.ndarray,
+                       column: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where a capture sample (view, trigger, column) lands in the rectified stack: (trigger', column')."""
+    j = np.interp(column, rectification.columns[view], np.arange(rectification.u_virtual.size))
+    offset = np.interp(j, np.arange(rectification.u_virtual.size), rectification.offsets[view])
+    return trigger - offset, j
