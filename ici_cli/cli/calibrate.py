@@ -264,9 +264,12 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     transport_files = [positions_file.parent / n for n in positions]
     stage, stage_missed = detect_all(board_model, transport_files, "transport")
     by_name = {path.name: stage.get(frame_of(path)) for path in transport_files}
+    found = {n: d for n, d in by_name.items() if d is not None}
     try:
-        single = calibrate_camera(views, reject_factor=reject_factor)
-        found = {n: d for n, d in by_name.items() if d is not None}
+        # the stage images are board views too: calibrating the intrinsics with them ties the principal
+        # point (which sets the direction of t) to the very images the transport is measured from
+        intrinsics_views = {f"pose {k}": d for k, d in views.items()} | {f"stage {k}": d for k, d in found.items()}
+        single = calibrate_camera(intrinsics_views, reject_factor=reject_factor)
         transport = calibrate_transport(single.camera, found, {n: positions[n] for n in found},
                                         board_thickness_mm=board_thickness_mm)
     except CalibrationFailed as exc:
@@ -304,3 +307,42 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
              f"RMS {report['transport']['rms_px']} px over {len(found)} positions",
              f"  stage plane: n = {report['stage_plane']['normal']}, {report['stage_plane']['distance_mm']} mm"]
     emit(ctx, {"output": output, "report": report}, lines)
+
+
+@calibrate.command("import")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["opencv", "middlebury", "kitti"]), default=None,
+              help="Input format (default: by suffix and content).")
+@click.option("--image-size", type=ListOf(int), default=None, help="WIDTH,HEIGHT where the files do not say.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration file (JSON).")
+@overwrite_option
+@click.pass_context
+def import_command(ctx, files, fmt, image_size, output, overwrite):
+    """Convert an OpenCV (stereo_calib: intrinsics.yml + extrinsics.yml), Middlebury calib.txt or KITTI
+    calibration into an ici calibration file."""
+    from ici_cli.io.calibration import write_calibration
+    from ici_cli.io.foreign import import_calibration
+
+    calibration = import_calibration([Path(f) for f in files], format=fmt,
+                                     image_size=tuple(image_size) if image_size else None)
+    write_calibration(output, calibration, overwrite=overwrite)
+    emit(ctx, {"output": output, "cameras": list(calibration.cameras)},
+         [f"imported {len(calibration.cameras)} cameras into {output}"])
+
+
+@calibrate.command("export")
+@click.argument("calibration_file", type=click.Path(dir_okay=False))
+@click.option("--format", "fmt", type=click.Choice(["opencv", "middlebury", "kitti"]), required=True)
+@click.option("--rig", default=None, help="Rig to export (default: the first).")
+@click.option("--pair", default=None, help="Pair to export (opencv, middlebury; default: the first).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output file.")
+@overwrite_option
+@click.pass_context
+def export_command(ctx, calibration_file, fmt, rig, pair, output, overwrite):
+    """Write a pair (or a rig, for KITTI) of an ici calibration in another tool's format."""
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.foreign import export_calibration
+
+    export_calibration(Path(output), read_calibration(calibration_file), format=fmt, rig=rig, pair=pair,
+                       overwrite=overwrite)
+    emit(ctx, {"output": output, "format": fmt}, [f"exported {calibration_file} as {fmt} to {output}"])

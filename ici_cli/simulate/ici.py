@@ -212,6 +212,9 @@ def simulate_ici(p: IciParameters) -> Sample:
     # board x = across, y = along, z = into the stage (-up); (across, along, up) is left-handed, so this
     # triple is a proper rotation
     board_R = np.stack([basis[0], basis[1], -basis[2]], axis=1)
+    # turned a few degrees on the stage, as a board laid by hand is: edges aligned with the pixel grid
+    # would bias the corner refinement the same way in every image
+    board_R = board_R @ rotation(0, 0, 7.0)
     centre = origin + np.array([0.0, -20.0, 0.0]) @ basis
     start = Pose(board_R, centre - board_R @ np.array([w / 2 - m, h / 2 - m, 0.0]))
     moved = [Pose(start.R, start.t + k * cam.step_mm * cam.transport_direction) for k in p.transport_positions]
