@@ -9,7 +9,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(ICI) inspect sample_data/stereo sample_data/orthogonal sample_data/ici sample_data/parking
+	bash scripts/demo.sh
 
 test: setup
 	$(PY) -m pytest -q

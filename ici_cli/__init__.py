@@ -8,4 +8,4 @@ The package is layered so that the core never touches click or the file system:
 * ``ici_cli.cli``      the ``ici`` command: parses, reports, maps errors to exit codes
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

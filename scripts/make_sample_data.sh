@@ -4,6 +4,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ICI=${ICI:-.venv/bin/ici}
 for kind in stereo orthogonal ici parking; do
-  "$ICI" simulate "$kind" "sample_data/$kind" --overwrite
+  # rendered anew even when the parameters are unchanged: the simulator itself may have changed
+  rm -rf "sample_data/$kind"
+  "$ICI" simulate "$kind" "sample_data/$kind"
 done
 du -sh sample_data

@@ -115,10 +115,7 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     start = time.perf_counter()
     result = BACKENDS[backend](reference, other, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
-    if transpose:
-        for name in ("disparity", "valid", "score", "confidence"):
-            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
-    return result
+    return _transposed_back(result) if transpose else result
 
 
 def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
@@ -147,9 +144,13 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
     start = time.perf_counter()
     result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
-    if transpose:
-        for name in ("disparity", "valid", "score", "confidence"):
-            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
+    return _transposed_back(result) if transpose else result
+
+
+def _transposed_back(result: MatchResult) -> MatchResult:
+    """Maps of a transposed (vertical) problem, returned to the orientation of the input images."""
+    for name in ("disparity", "valid", "score", "confidence"):
+        setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
     return result
 
 

@@ -40,6 +40,16 @@ class Checkerboard:
     def to_dict(self) -> dict:
         return {"type": "chessboard", "inner_corners": list(self.inner_corners), "square_mm": self.square_mm}
 
+    def outline(self, world_from_board: Pose, per_edge: int = 64) -> np.ndarray:
+        """Points along the printed board's border (world frame, mm), (4·per_edge, 3)."""
+        w, h = self.size_mm
+        m = self.square_mm
+        corners = np.array([[-m, -m], [w - m, -m], [w - m, h - m], [-m, h - m], [-m, -m]])
+        s = np.linspace(0, 1, per_edge, endpoint=False)[:, None]
+        edges = [a + s * (b - a) for a, b in zip(corners[:-1], corners[1:])]
+        points = np.concatenate(edges)
+        return world_from_board.apply(np.column_stack([points, np.zeros(len(points))]))
+
     def add_to(self, scene: Scene, world_from_board: Pose) -> int:
         """Add the board (with margin) to a scene at a pose; returns its geometry id."""
         w, h = self.size_mm
@@ -50,6 +60,18 @@ class Checkerboard:
                             local_from_world=world_from_board.inverse(), square_mm=m,
                             squares=self.squares)
         return scene.add(vertices, faces, material)
+
+
+def _bounding_box(camera, points_camera: np.ndarray, margin: int = 3) -> tuple[int, int, int, int]:
+    """Pixel box (x0, y0, x1, y1) that holds the projection of the points (camera frame), clipped."""
+    pixels = camera.project(points_camera)
+    pixels = pixels[np.all(np.isfinite(pixels), axis=1)]
+    width, height = camera.image_size
+    if pixels.size == 0:
+        return 0, 0, 0, 0
+    x0, y0 = np.floor(pixels.min(axis=0)).astype(int) - margin
+    x1, y1 = np.ceil(pixels.max(axis=0)).astype(int) + margin + 1
+    return max(0, x0), max(0, y0), min(width, x1), min(height, y1)
 
 
 def rotation(rx_deg: float, ry_deg: float, rz_deg: float) -> np.ndarray:
@@ -94,11 +116,16 @@ def render_board_views(board: Checkerboard, poses: list[Pose], cameras: dict, ca
     from concurrent.futures import ThreadPoolExecutor
 
     def render_one(index: int) -> dict[str, np.ndarray]:
-        # the board alone against a dark background: rays that miss cost nothing to shade
+        # the board alone against a black background: only the pixels its outline can reach are cast
         scene = Scene(seed=seed + index)
         board.add_to(scene, poses[index])
-        return {name: render_pinhole(scene, camera, camera_poses[name], samples=samples, with_depth=False)[0]
-                for name, camera in cameras.items()}
+        outline = board.outline(poses[index])
+        images = {}
+        for name, camera in cameras.items():
+            box = _bounding_box(camera, camera_poses[name].apply(outline))
+            images[name] = render_pinhole(scene, camera, camera_poses[name], samples=samples, with_depth=False,
+                                          box=box)[0]
+        return images
 
     # Open3D and most NumPy kernels release the GIL: two threads use both cores
     with ThreadPoolExecutor(max_workers=2) as pool:

@@ -317,16 +317,28 @@ def pinhole_rays(camera, pose: Pose, *, samples: int = 1):
     return pose.centre, camera_rays(camera, samples=samples) @ pose.R  # R^T d, row-vector form
 
 
-def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2,
-                   with_depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2, with_depth: bool = True,
+                   box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Radiance (H, W) in 0..1 (averaged over samples²) and depth Z (H, W) in mm along the optical axis.
 
     Depth is cast once through each pixel centre (NaN where nothing is hit); None without ``with_depth``.
+    ``box`` = (x0, y0, x1, y1) renders only those pixels (the rest is black): for a scene known to lie
+    inside it, such as a lone calibration board, this is the same image at a fraction of the cost.
     """
     width, height = camera.image_size
+    s2 = samples * samples
+    if box is not None and not with_depth:
+        x0, y0, x1, y1 = box
+        image = np.zeros((height, width), np.float32)
+        if x1 <= x0 or y1 <= y0:
+            return image, None
+        rays = camera_rays(camera, samples=samples).reshape(height, width, s2, 3)[y0:y1, x0:x1].reshape(-1, 3)
+        radiance, _ = scene.render(pose.centre, rays @ pose.R)
+        image[y0:y1, x0:x1] = radiance.reshape(y1 - y0, x1 - x0, s2).mean(axis=2)
+        return image, None
     origin, directions = pinhole_rays(camera, pose, samples=samples)
     radiance, _ = scene.render(origin, directions)
-    image = radiance.reshape(height, width, samples * samples).mean(axis=2)
+    image = radiance.reshape(height, width, s2).mean(axis=2)
     if not with_depth:
         return image.astype(np.float32), None
     origin, centre_rays = pinhole_rays(camera, pose, samples=1)

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The main job on sample_data/: every step that exists so far, chained through folders in out/.
+# Re-runs skip steps whose inputs and parameters are unchanged (manifest.json).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ICI=${ICI:-.venv/bin/ici}
+S=sample_data
+O=${OUT:-out}
+mkdir -p "$O"
+
+echo "== checking the sample data"
+"$ICI" inspect "$S/stereo" "$S/orthogonal" "$S/ici" "$S/parking" | tail -n 1
+
+echo "== stereo: calibrate from the board views, rectify the pair, match"
+"$ICI" calibrate stereo --camera "left=$S/stereo/calibration_images/left_*.png" \
+  --camera "right=$S/stereo/calibration_images/right_*.png" --square-mm 30 -o "$O/stereo_calibration.json" --overwrite
+"$ICI" rectify --calib "$O/stereo_calibration.json" --camera "left=$S/stereo/left.png" \
+  --camera "right=$S/stereo/right.png" -o "$O/stereo_rectified" --overwrite
+"$ICI" match "$O/stereo_rectified/main/left/left.png" "$O/stereo_rectified/main/right/right.png" \
+  --min-disparity 0 --max-disparity 79 -o "$O/stereo_match" --overwrite
+echo "   the matcher on the simulator's ideal rectified pair, against its exact disparity:"
+"$ICI" match "$S/stereo/ground_truth/rectified/left.png" "$S/stereo/ground_truth/rectified/right.png" \
+  --min-disparity 16 --max-disparity 71 -o "$O/stereo_gt_match" --overwrite
+"$ICI" evaluate "$O/stereo_gt_match/disparity.tif" "$S/stereo/ground_truth/rectified/disparity.tif" \
+  --mask "$S/stereo/ground_truth/rectified/nonocc.png" --threshold 1 | tail -n 1
+
+echo "== orthogonal rig: horizontal and vertical pair"
+"$ICI" match "$S/orthogonal/reference.png" "$S/orthogonal/right.png" --min-disparity 8 --max-disparity 43 \
+  -o "$O/orthogonal_horizontal" --overwrite
+"$ICI" match "$S/orthogonal/reference.png" "$S/orthogonal/bottom.png" --vertical --min-disparity 8 \
+  --max-disparity 43 -o "$O/orthogonal_vertical" --overwrite
+for pair in horizontal vertical; do
+  "$ICI" evaluate "$O/orthogonal_$pair/disparity.tif" "$S/orthogonal/ground_truth/disparity_$pair.tif" \
+    --mask "$S/orthogonal/ground_truth/nonocc_$pair.png" --threshold 1 | tail -n 1 | sed "s/^/   $pair: /"
+done
+
+echo "== ICI: calibrate the line-scan camera and its transport, rectify the capture"
+"$ICI" calibrate ici --intrinsics "$S/ici/calibration_images/intrinsics/*.png" \
+  --transport "$S/ici/calibration_images/transport/positions.json" --square-mm 8 --capture "$S/ici/capture.tif" \
+  -o "$O/ici_calibration.json" --overwrite
+"$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" -o "$O/ici_rectified" --overwrite
+"$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" --uncalibrated -o "$O/ici_uncalibrated" --overwrite
+
+echo "== parking: the matcher on the lot's rectified pair"
+"$ICI" match "$S/parking/ground_truth/rectified/left.png" "$S/parking/ground_truth/rectified/right.png" \
+  --min-disparity 40 --max-disparity 135 -o "$O/parking_match" --overwrite
+"$ICI" evaluate "$O/parking_match/disparity.tif" "$S/parking/ground_truth/rectified/disparity.tif" \
+  --mask "$S/parking/ground_truth/rectified/nonocc.png" --threshold 1 | tail -n 1
+echo "== done: outputs in $O/"
