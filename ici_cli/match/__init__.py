@@ -42,6 +42,7 @@ class MatchParameters:
     fill: bool = True
     occlusion: str = "sides"  # multi-view: "sides" = use one side's views where the other is occluded
     occlusion_margin: int = 8  # cost units a side must beat the mean of all views by to be used alone
+    baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4

@@ -139,15 +139,19 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) 
 
 
 def _mean_volume(reference, others, baselines, params) -> np.ndarray:
+    """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight."""
+    weights = np.abs(np.asarray(baselines, np.float64)) ** params.baseline_weight
+    weights = weights / weights.sum()
     total = None
-    for other, baseline in zip(others, baselines):
-        volume = cost_volume(reference, other, params, baseline=baseline)
+    for other, baseline, weight in zip(others, baselines, weights):
+        volume = cost_volume(reference, other, params, baseline=baseline).astype(np.float32)
+        volume *= np.float32(weight)
         if total is None:
-            total = volume.astype(np.uint16)
+            total = volume
         else:
             total += volume
         del volume
-    return ((total + len(others) // 2) // len(others)).astype(np.uint8)
+    return np.round(total).astype(np.uint8)
 
 
 def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
