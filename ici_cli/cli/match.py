@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from ici_cli.cli.common import dataclass_options, emit, overwrite_option, run_into_folder
+from ici_cli.match import MatchParameters  # the command's options come from it (NumPy loads with `ici match`)
 
 HELP = {
     "min_disparity": "Smallest disparity in px (x_right = x_left − d; negative allowed).",
@@ -90,7 +91,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
     """
     from ici_cli.errors import InputError
     from ici_cli.io.images import read_image, read_stack
-    from ici_cli.match import MatchParameters, match_pair, match_views
+    from ici_cli.match import match_pair, match_views
 
     params = MatchParameters(**values)
     parameters = {"backend": backend, "vertical": vertical, **values}
@@ -158,5 +159,5 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
 
 
 # the matcher's own options, generated from MatchParameters (before --overwrite in --help)
-for _option in dataclass_options(__import__("ici_cli.match", fromlist=["MatchParameters"]).MatchParameters, HELP):
+for _option in dataclass_options(MatchParameters, HELP):
     match.params.insert(len(match.params) - 1, _option)

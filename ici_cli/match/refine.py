@@ -9,12 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def winner_take_all(total: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Best label (H, W) int64 and its aggregated cost (H, W) int16."""
-    best = np.argmin(total, axis=1)
-    return best, np.take_along_axis(total, best[:, None, :], axis=1)[:, 0, :]
-
-
 def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     """Lowest aggregated cost (H, W) at labels more than one away from ``best``.
 
