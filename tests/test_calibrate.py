@@ -260,3 +260,39 @@ def test_foreign_format_round_trip(tmp_path, fmt, suffix):
     assert np.allclose(back.cameras[first].K, K) and np.allclose(back.cameras[second].distortion[:5], distortion)
     assert back.rigs["rig"].baseline_mm(next(iter(back.rigs["rig"].pairs))) == pytest.approx(120.0)
     assert np.allclose(back.rigs["rig"].poses[second].R, R, atol=1e-9)
+
+
+def test_orthogonal_rig_calibration_and_transposed_vertical_pair(tmp_path):
+    # ici simulate orthogonal: reference, right (+x) and bottom (+y) cameras 120 mm apart (the truth)
+    from ici_cli.io.maps import read_map
+    from ici_cli.match import MatchParameters, match_pair
+    from tests.conftest import REPO
+
+    sample = REPO / "sample_data" / "orthogonal"
+    images = sample / "calibration_images"
+    result = run("--json", "calibrate", "rig", "--camera", f"reference={images}/reference_*.png", "--camera",
+                 f"right={images}/right_*.png", "--camera", f"bottom={images}/bottom_*.png", "--square-mm", 40,
+                 "-o", tmp_path / "rig.json")
+    assert result.exit_code == 0, result.output
+    pairs = json.loads(result.output)["report"]["pairs"]
+    assert set(pairs) == {"horizontal", "vertical"}
+    for pair in pairs.values():
+        assert abs(pair["baseline_mm"] / 120.0 - 1) < 0.001  # baseline within 0.1 %
+    result = run("rectify", "--calib", tmp_path / "rig.json", "--camera", f"reference={sample}/reference.png",
+                 "--camera", f"right={sample}/right.png", "--camera", f"bottom={sample}/bottom.png",
+                 "-o", tmp_path / "rect")
+    assert result.exit_code == 0, result.output
+    rig = read_calibration(tmp_path / "rect" / "calibration.json").rigs["rig"]
+    assert not rig.pairs["horizontal"].rectification.transposed
+    assert rig.pairs["vertical"].rectification.transposed
+    reference = read_image(tmp_path / "rect/vertical/reference/reference.png")
+    bottom = read_image(tmp_path / "rect/vertical/bottom/bottom.png")
+    assert reference.shape == (512, 384)  # stored transposed: the vertical baseline runs along x now
+    disparity = match_pair(reference, bottom, MatchParameters(min_disparity=8, max_disparity=43)).disparity
+    truth = read_map(sample / "ground_truth/disparity_vertical.tif").T  # GT in the reference orientation
+    nonocc = (read_image(sample / "ground_truth/nonocc_vertical.png") > 0).T
+    textured = ~((read_image(sample / "ground_truth/vertical_structures.png") > 0).T)
+    region = nonocc & textured
+    region[:, :48] = False
+    # the rig is ideal, so its rectification is close to the identity and the GT still applies
+    assert np.mean(np.abs(disparity - truth)[region] > 1.0) < 0.15

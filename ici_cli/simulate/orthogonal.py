@@ -35,7 +35,7 @@ class OrthogonalParameters:
     focal_px: float = 500.0
     baseline_mm: float = 120.0
     noise: float = 1.0
-    boards: int = 8
+    boards: int = 12
     samples: int = 2
 
 
@@ -111,8 +111,8 @@ def simulate_orthogonal(p: OrthogonalParameters) -> Sample:
     sample.images["ground_truth/vertical_structures.png"] = v_mask.astype(np.uint8) * 255
 
     board = Checkerboard((9, 6), 40.0)
-    board_list = board_poses(rng, board, count=p.boards, distance_mm=(750, 1200),
-                             look_at=[p.baseline_mm / 2, p.baseline_mm / 2, 1000], tilt_deg=30, spread_mm=200)
+    board_list = board_poses(rng, board, count=p.boards, distance_mm=(550, 950),
+                             look_at=[p.baseline_mm / 2, p.baseline_mm / 2, 1000], tilt_deg=40, spread_mm=160)
     sample.images.update(render_board_views(board, board_list, cameras, poses, rng, noise=p.noise,
                                             seed=p.seed + 7))
     sample.documents["ground_truth/scene.json"] = {
