@@ -112,10 +112,11 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
         if np.isfinite(disparity).all():
             disparity = median_filter(disparity, params.median)
     else:
-        if params.median > 1:
-            smoothed = median_filter(np.where(valid, disparity, 0), params.median)
-            disparity = np.where(valid, smoothed, np.nan)
-        disparity[~valid] = np.nan
+        # the median runs on the filled map, so no invalid value leaks into a valid pixel's neighbourhood
+        filled = fill_holes(disparity, valid)
+        if params.median > 1 and np.isfinite(filled).all():
+            disparity = median_filter(filled, params.median)
+        disparity = np.where(valid, disparity, np.nan)
     timings["refine"] = timings.get("refine", 0.0) + time.perf_counter() - start
     return MatchResult(disparity.astype(np.float32), valid, score, confidence.astype(np.float32))
 
