@@ -15,7 +15,8 @@ import numpy as np
 
 COST_MAX = 127  # keeps SGM's per-path costs (cost + P2) inside uint8/int16 arithmetic with room
 
-#: name -> function(reference, other, shifts, *, window, out) -> (H, W, n) uint8
+#: name -> function(reference, other, shifts, *, window, out, cache) -> (H, W, n) uint8; ``cache`` (a dict or
+#: None) keeps what depends on the reference alone across calls with the same reference
 COSTS: dict[str, Callable] = {}
 
 
@@ -41,12 +42,19 @@ def in_two_threads(function, items) -> list:
         return list(pool.map(function, (items[:half], items[half:])))
 
 
-def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Census transforms of both images, one per thread."""
+def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int],
+                cache: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Census transforms of both images, one per thread; the reference's is kept in ``cache`` when given
+    (a multi-view or sub-pixel volume matches one reference against many resampled images)."""
     from concurrent.futures import ThreadPoolExecutor
 
+    key = ("census", tuple(window))
+    if cache is not None and key in cache:
+        return cache[key], census_transform(other, window)
     with ThreadPoolExecutor(max_workers=2) as pool:
         a, b = pool.map(lambda image: census_transform(image, window), (reference, other))
+    if cache is not None:
+        cache[key] = a
     return a, b
 
 
@@ -99,7 +107,8 @@ def _columns(shift: int, width: int):
 
 
 def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, *,
-                  window: tuple[int, int] = (9, 7), out: np.ndarray | None = None) -> np.ndarray:
+                  window: tuple[int, int] = (9, 7), out: np.ndarray | None = None,
+                  cache: dict | None = None) -> np.ndarray:
     """Census cost volume (H, W, n) uint8 for whole-pixel ``shifts``: Hamming distance scaled to 0..COST_MAX."""
     reference = np.asarray(reference, np.float32)
     other = np.asarray(other, np.float32)
@@ -107,7 +116,7 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
     bits = window[0] * window[1] - 1
     lut = np.round(np.arange(bits + 1) * (COST_MAX / bits)).astype(np.uint8)
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
-    ref_bits, other_bits = census_pair(reference, other, window)
+    ref_bits, other_bits = census_pair(reference, other, window, cache)
 
     def fill(part):
         for j in part:
@@ -123,12 +132,12 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
 
 
 @register_cost("census")
-def census_cost(reference, other, shifts, *, window=(9, 7), out=None):
-    return census_volume(_grey(reference), _grey(other), shifts, window=window, out=out)
+def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None):
+    return census_volume(_grey(reference), _grey(other), shifts, window=window, out=out, cache=cache)
 
 
 @register_cost("ad_census")
-def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, lambda_census: float = 30.0,
+def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None, lambda_census: float = 30.0,
                    lambda_ad: float = 10.0):
     """AD-census (Mei et al., 2011): ρ(census, λc) + ρ(mean |ΔI| over colour, λAD), ρ(c, λ) = 1 − e^(−c/λ).
 
@@ -148,7 +157,7 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, lambda_
     channels = 1 if np.ndim(reference) == 2 else np.shape(reference)[2]
     mean = np.full((1, channels), 1.0 / channels, np.float32)  # cv2.transform: mean over colour
     ref8, other8 = _to_uint8(reference), _to_uint8(other)
-    ref_bits, other_bits = census_pair(grey_ref, grey_other, window)
+    ref_bits, other_bits = census_pair(grey_ref, grey_other, window, cache)
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):

@@ -32,7 +32,7 @@ def grey(image: np.ndarray) -> np.ndarray:
 
 
 def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameters, *,
-                baseline: float = 1.0) -> np.ndarray:
+                baseline: float = 1.0, cache: dict | None = None) -> np.ndarray:
     """The (H, D, W) uint8 cost volume of the pair for the parameters' labels × ``baseline``.
 
     Shifts are grouped by their fractional part f: the other image is resampled once at x − f
@@ -49,16 +49,18 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     shifts = params.labels * baseline
     h, w = reference.shape[:2]
     volume = np.empty((h, shifts.size, w), np.uint8)
+    cache = {} if cache is None else cache  # the reference's census is shared by every group below
     whole = np.floor(shifts + 1e-9)
     fractions = np.round(shifts - whole, 6)
     for fraction in np.unique(fractions):
         group = np.flatnonzero(fractions == fraction)
         shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), float(fraction))[0]
         if group.size == shifts.size:  # one group (whole-pixel labels): fill the volume directly
-            cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1))
+            cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1),
+                 cache=cache)
             break
         planes = np.empty((h, w, group.size), np.uint8)
-        cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes)
+        cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes, cache=cache)
         volume[:, group, :] = planes.transpose(0, 2, 1)
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)
@@ -139,20 +141,24 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) 
     return strips
 
 
-def _mean_volume(reference, others, baselines, params) -> np.ndarray:
-    """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight."""
+def _mean_volume(reference, others, baselines, params, cache) -> np.ndarray:
+    """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight.
+
+    Weights are quantised to 1/16 of the largest so the sum stays in uint16 integer arithmetic
+    (127 · 16 per view): a float volume per view would cost four bytes per cell.
+    """
     weights = np.abs(np.asarray(baselines, np.float64)) ** params.baseline_weight
-    weights = weights / weights.sum()
+    steps = np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
     total = None
-    for other, baseline, weight in zip(others, baselines, weights):
-        volume = cost_volume(reference, other, params, baseline=baseline).astype(np.float32)
-        volume *= np.float32(weight)
+    for other, baseline, weight in zip(others, baselines, steps):
+        volume = cost_volume(reference, other, params, baseline=baseline, cache=cache)
         if total is None:
-            total = volume
+            total = volume.astype(np.uint16) * weight
         else:
-            total += volume
+            total += volume * weight
         del volume
-    return np.round(total).astype(np.uint8)
+    half = int(steps.sum()) // 2
+    return ((total + half) // int(steps.sum())).astype(np.uint8)
 
 
 def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
@@ -165,16 +171,18 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
     """
     negative = [i for i, b in enumerate(baselines) if b < 0]
     positive = [i for i, b in enumerate(baselines) if b > 0]
+    cache: dict = {}
     if params.occlusion == "sides" and negative and positive:
-        left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params)
-        right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params)
+        left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params, cache)
+        right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params,
+                             cache)
         both = ((left.astype(np.uint16) * len(negative) + right.astype(np.uint16) * len(positive))
                 // (len(negative) + len(positive))).astype(np.uint8)
         np.minimum(left, right, out=left)
         side = np.minimum(left, np.uint8(255 - params.occlusion_margin)) + np.uint8(params.occlusion_margin)
         np.minimum(both, side, out=both)
         return both
-    return _mean_volume(reference, others, baselines, params)
+    return _mean_volume(reference, others, baselines, params, cache)
 
 
 @register_backend("numpy")
