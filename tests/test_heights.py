@@ -1,0 +1,61 @@
+"""Heights from a rectified line-scan stack's disparity: analytic planes and steps, and the simulator's GT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ici_cli.heights import height_map, line_scan_points
+from ici_cli.rectify.linescan import plan
+from ici_cli.simulate.ici import IciParameters, line_scan_camera
+
+
+@pytest.fixture(scope="module")
+def rig():
+    camera = line_scan_camera(IciParameters(width=128, rows=5, skew_deg=3.0, t3=0.03, stage_roll_deg=0.5))
+    return camera, plan(camera)
+
+
+def test_zero_disparity_is_the_stage(rig):
+    camera, rect = rig
+    disparity = np.zeros((50, rect.u_virtual.size))
+    points, heights = line_scan_points(disparity, rect, camera)
+    assert np.max(np.abs(heights)) < 1e-9  # every point lies on the stage plane
+    # consecutive triggers are one step apart along the transport
+    step = points[1:] - points[:-1]
+    assert np.allclose(step @ camera.transport_direction, -camera.step_mm, atol=1e-9)
+
+
+def test_disparity_maps_to_the_height_the_rectification_promises(rig):
+    camera, rect = rig
+    d = 0.8  # triggers per unit baseline
+    disparity = np.full((20, rect.u_virtual.size), d)
+    _, heights = line_scan_points(disparity, rect, camera)
+    # rectified.json's height_per_disparity is the same geometry in closed form
+    assert np.allclose(heights, d * rect.height_per_disparity[None, :], rtol=1e-9)
+
+
+def test_points_project_back_to_their_pixels(rig):
+    # a point built from (k, j, d) must be seen by the reference row at trigger k, at column j's u'
+    camera, rect = rig
+    rng = np.random.default_rng(0)
+    disparity = rng.uniform(0, 1.5, (30, rect.u_virtual.size))
+    points, _ = line_scan_points(disparity, rect, camera)
+    triggers, columns = camera.track(points.reshape(-1, 3))
+    ref = rect.reference_view
+    k = np.repeat(np.arange(30), rect.u_virtual.size)
+    assert np.max(np.abs(triggers[ref] - k)) < 1e-6
+    expected_columns = np.tile(rect.columns[ref], 30)
+    assert np.max(np.abs(columns[ref] - expected_columns)) < 1e-6
+
+
+def test_height_map_grid(rig):
+    camera, rect = rig
+    disparity = np.zeros((400, rect.u_virtual.size))
+    disparity[150:250, 40:90] = 0.5
+    points, heights = line_scan_points(disparity, rect, camera)
+    hm = height_map(points, heights, camera)
+    assert hm.spacing_mm == camera.step_mm
+    assert np.nanmax(hm.heights) == pytest.approx(np.max(heights), rel=1e-6)
+    assert np.nanmin(hm.heights) == pytest.approx(0.0, abs=1e-9)
+    assert np.isfinite(hm.heights).mean() > 0.8  # one trigger per cell along, about one column per cell across
