@@ -52,16 +52,28 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     cache = {} if cache is None else cache  # the reference's census is shared by every group below
     whole = np.floor(shifts + 1e-9)
     fractions = np.round(shifts - whole, 6)
-    for fraction in np.unique(fractions):
-        group = np.flatnonzero(fractions == fraction)
-        shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), float(fraction))[0]
-        if group.size == shifts.size:  # one group (whole-pixel labels): fill the volume directly
-            cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1),
-                 cache=cache)
-            break
-        planes = np.empty((h, w, group.size), np.uint8)
-        cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes, cache=cache)
-        volume[:, group, :] = planes.transpose(0, 2, 1)
+    groups = [(float(fraction), np.flatnonzero(fractions == fraction)) for fraction in np.unique(fractions)]
+    if len(groups) == 1:  # whole-pixel labels: fill the volume directly
+        fraction, _ = groups[0]
+        shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), fraction)[0]
+        cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1), cache=cache)
+    else:
+        # compute the reference's features once, then the groups two at a time: each resamples the other
+        # image and census-transforms it, OpenCV kernels that release the GIL
+        first_fraction, first_group = groups[0]
+
+        def fill(item):
+            fraction, group = item
+            shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), fraction)[0]
+            planes = np.empty((h, w, group.size), np.uint8)
+            cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes, cache=cache)
+            volume[:, group, :] = planes.transpose(0, 2, 1)
+
+        fill(groups[0])
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            list(pool.map(fill, groups[1:]))
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)
     return volume
