@@ -1,0 +1,51 @@
+"""The all-in-focus texture of a light-field stack: per pixel the median of every view at the matched
+correspondence, so gloss or a shadow that only some views see is voted out (seed 000, "refined 2D
+texture images: all-in-focus, gloss / shadow suppression")."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference: int, *,
+                 vertical: bool = True) -> np.ndarray:
+    """Median over the views of each view sampled at its correspondence with the reference pixel.
+
+    Parameters
+    ----------
+    stack : ndarray, shape (L, H, W)
+        The rectified views (grey).
+    disparity : ndarray, shape (H, W)
+        The reference view's disparity per unit baseline (NaN = none: the reference value is used).
+    baselines : sequence of float, length L
+        Each view's baseline relative to the reference (the reference's is 0).
+    vertical : bool
+        Views are displaced along rows (a rectified line-scan stack: the trigger axis), else along columns.
+        View i shows reference pixel p at p − d·b_i along that axis (the matcher's convention).
+    """
+    stack = np.asarray(stack, np.float32)
+    views, height, width = stack.shape
+    if disparity.shape != (height, width):
+        raise ValueError(f"disparity is {disparity.shape} but the views are {(height, width)}")
+    if len(baselines) != views:
+        raise ValueError(f"{len(baselines)} baselines for {views} views")
+    d = np.where(np.isfinite(disparity), disparity, 0.0).astype(np.float64)
+    rows = np.arange(height, dtype=np.float64)[:, None]
+    columns = np.arange(width, dtype=np.float64)[None, :]
+    samples = np.full(stack.shape, np.nan, np.float32)
+    for i, b in enumerate(baselines):
+        along = (rows if vertical else columns) - d * b
+        limit = height if vertical else width
+        inside = (along >= 0) & (along <= limit - 1)
+        a0 = np.clip(np.floor(along).astype(np.int64), 0, limit - 2)
+        w = (along - a0).astype(np.float32)
+        view = stack[i]
+        if vertical:
+            cols = np.broadcast_to(np.arange(width)[None, :], (height, width))
+            value = view[a0, cols] * (1 - w) + view[a0 + 1, cols] * w
+        else:
+            rws = np.broadcast_to(np.arange(height)[:, None], (height, width))
+            value = view[rws, a0] * (1 - w) + view[rws, a0 + 1] * w
+        samples[i] = np.where(inside, value, np.nan)
+    samples[reference] = stack[reference]
+    return np.nanmedian(samples, axis=0).astype(np.float32)

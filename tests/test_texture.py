@@ -1,0 +1,53 @@
+"""The all-in-focus texture: correspondences from the disparity, gloss seen by one view voted out."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ici_cli.texture import all_in_focus
+
+
+def _views(disparity, baselines, texture):
+    """View i at (k, j) shows the texture at k + d·b_i (so reference pixel k appears at k − d·b_i)."""
+    height, width = disparity.shape
+    k = np.arange(height, dtype=np.float64)[:, None]
+    views = []
+    for b in baselines:
+        position = k + disparity * b
+        views.append(np.stack([np.interp(position[:, j], np.arange(texture.shape[0]), texture[:, j])
+                               for j in range(width)], axis=1))
+    return np.array(views, np.float32)
+
+
+def test_views_agree_and_gloss_is_voted_out():
+    rng = np.random.default_rng(0)
+    texture = rng.uniform(20, 200, (200, 16))
+    # whole-pixel shifts, so resampling a view at its correspondence gives the texture sample back exactly
+    disparity = np.full((120, 16), 2.0)
+    disparity[60:, :] = 1.0
+    baselines = [-2.0, -1.0, 0.0, 1.0, 2.0]
+    stack = _views(disparity, baselines, texture)
+    stack[1, 30:40, 4:8] = 255.0  # a highlight only one view sees
+    texture_out = all_in_focus(stack, disparity, baselines, reference=2)
+    # away from the borders and the depth edge every view samples the same point: the median is the reference
+    rows = np.r_[10:55, 65:110]
+    assert np.max(np.abs(texture_out[rows] - stack[2, rows])) < 1e-3
+    assert np.all(texture_out[30:40, 4:8] < 250)
+
+
+def test_reference_gloss_is_replaced_by_the_other_views():
+    rng = np.random.default_rng(1)
+    texture = rng.uniform(20, 200, (200, 8))
+    disparity = np.full((100, 8), 1.0)
+    baselines = [-2.0, -1.0, 0.0, 1.0, 2.0]
+    stack = _views(disparity, baselines, texture)
+    clean = stack[2].copy()
+    stack[2, 40:45, 2:5] = 255.0
+    out = all_in_focus(stack, disparity, baselines, reference=2)
+    assert np.max(np.abs(out[40:45, 2:5] - clean[40:45, 2:5])) < 1e-3
+
+
+def test_shape_checks():
+    with pytest.raises(ValueError, match="baselines"):
+        all_in_focus(np.zeros((3, 4, 5)), np.zeros((4, 5)), [0.0, 1.0], reference=0)
