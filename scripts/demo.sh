@@ -18,6 +18,8 @@ echo "== stereo: calibrate from the board views, rectify the pair, match"
   --camera "right=$S/stereo/right.png" -o "$O/stereo_rectified" --overwrite
 "$ICI" match "$O/stereo_rectified/main/left/left.png" "$O/stereo_rectified/main/right/right.png" \
   --min-disparity 0 --max-disparity 79 -o "$O/stereo_match" --overwrite
+"$ICI" export-pointcloud "$O/stereo_match" --calib "$O/stereo_rectified/calibration.json" \
+  --image "$O/stereo_rectified/main/left/left.png" -o "$O/stereo_points" --overwrite
 echo "   the matcher on the simulator's ideal rectified pair, against its exact disparity:"
 "$ICI" match "$S/stereo/ground_truth/rectified/left.png" "$S/stereo/ground_truth/rectified/right.png" \
   --min-disparity 16 --max-disparity 71 -o "$O/stereo_gt_match" --overwrite
@@ -34,12 +36,16 @@ for pair in horizontal vertical; do
     --mask "$S/orthogonal/ground_truth/nonocc_$pair.png" --threshold 1 | tail -n 1 | sed "s/^/   $pair: /"
 done
 
-echo "== ICI: calibrate the line-scan camera and its transport, rectify the capture"
+echo "== ICI: calibrate the line-scan camera and its transport, rectify, match the 9 views, export heights"
 "$ICI" calibrate ici --intrinsics "$S/ici/calibration_images/intrinsics/*.png" \
   --transport "$S/ici/calibration_images/transport/positions.json" --square-mm 8 --capture "$S/ici/capture.tif" \
   -o "$O/ici_calibration.json" --overwrite
 "$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" -o "$O/ici_rectified" --overwrite
 "$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" --uncalibrated -o "$O/ici_uncalibrated" --overwrite
+"$ICI" match --views "$O/ici_rectified/rectified.tif" --vertical --min-disparity -0.4 --max-disparity 1.4 \
+  --disparity-step 0.02 --p1 8 -o "$O/ici_match" --overwrite
+"$ICI" export-pointcloud "$O/ici_match" --calib "$O/ici_calibration.json" --stack "$O/ici_rectified/rectified.tif" \
+  -o "$O/ici_points" --overwrite
 
 echo "== parking: the matcher on the lot's rectified pair"
 "$ICI" match "$S/parking/ground_truth/rectified/left.png" "$S/parking/ground_truth/rectified/right.png" \

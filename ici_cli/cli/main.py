@@ -22,6 +22,7 @@ COMMANDS = {
     "rectify": ("ici_cli.cli.rectify:rectify", "Rectify pairs and line-scan stacks with a calibration."),
     "match": ("ici_cli.cli.match:match", "Disparity of a rectified pair or of several views (SGM)."),
     "evaluate": ("ici_cli.cli.evaluate:evaluate", "Score a disparity map against ground truth."),
+    "export-pointcloud": ("ici_cli.cli.export:export_pointcloud", "Point clouds and depth/height maps from disparity."),
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
 }

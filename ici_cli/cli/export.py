@@ -1,0 +1,152 @@
+"""``ici export-pointcloud MATCH_DIR --calib calib.json -o OUTDIR``: points from a match output.
+
+Pinhole pairs (a calibration written by ``ici rectify``, with the pair's Q): OUTDIR/points.ply (binary, or
+``--ascii``; ``.pcd`` with ``--format pcd``) in the reference camera frame, mm, coloured from
+``--image`` (the rectified reference as matched), and depth.tif (Z, mm) in the reference's orientation.
+Line-scan stacks (a calibration with a line-scan camera, the match of ``rectified.tif --vertical``):
+points at trigger 0 in the camera frame, height_map.tif on a regular stage grid (mm per cell in its
+metadata and the manifest) and, with ``--stack``, the all-in-focus texture as colours and as a PNG.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ici_cli.cli.common import ListOf, emit, overwrite_option, run_into_folder
+
+
+@click.command("export-pointcloud", context_settings={"show_default": True})
+@click.argument("match_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--calib", "calib_path", required=True, type=click.Path(dir_okay=False), help="Calibration file.")
+@click.option("--pair", default=None, help="Pinhole: the rectified pair (default: the rig's only pair).")
+@click.option("--rig", "rig_name", default=None, help="Pinhole: the rig (default: the only one).")
+@click.option("--image", type=click.Path(dir_okay=False), default=None,
+              help="Pinhole: the rectified reference image the match used (colours).")
+@click.option("--stack", type=click.Path(dir_okay=False), default=None,
+              help="Line-scan: the rectified stack the match used (all-in-focus colours).")
+@click.option("--format", "fmt", type=click.Choice(["ply", "pcd"]), default="ply", help="Point cloud format.")
+@click.option("--ascii", "ascii_", is_flag=True, help="Write ASCII instead of binary.")
+@click.option("--min-confidence", type=float, default=0.0, help="Drop points whose confidence is below this (0..1).")
+@click.option("--voxel-mm", type=float, default=0.0, help="Voxel downsampling size in mm (0 = off).")
+@click.option("--outliers", type=ListOf(float), default=None,
+              help="Statistical outlier removal: NEIGHBOURS,STD_RATIO (e.g. 20,2).")
+@click.option("--spacing-mm", type=float, default=0.0,
+              help="Line-scan: height map cell size in mm (0 = the step per trigger).")
+@click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@overwrite_option
+@click.pass_context
+def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, fmt, ascii_, min_confidence, voxel_mm,
+                      outliers, spacing_mm, outdir, overwrite):
+    """Turn a disparity map (an ``ici match`` output folder) into a point cloud and a depth or height map."""
+    import numpy as np
+
+    from ici_cli.errors import InputError, ProcessingError
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.images import read_image, read_tiff, write_image
+    from ici_cli.io.maps import read_map, write_map
+    from ici_cli.pointcloud import pinhole_points, write_point_cloud
+
+    match = Path(match_dir)
+    for name in ("disparity.tif", "confidence.tif"):
+        if not (match / name).is_file():
+            raise InputError(f"has no {name}: not an `ici match` output", path=match)
+    calibration = read_calibration(calib_path)
+    line_scan = bool(calibration.line_scan_cameras) and pair is None and not calibration.rigs
+    if outliers is not None and len(outliers) != 2:
+        raise click.BadParameter("expected NEIGHBOURS,STD_RATIO", param_hint="--outliers")
+    inputs = [match / "disparity.tif", match / "confidence.tif", Path(calib_path)] + \
+        [Path(p) for p in (image, stack) if p]
+
+    def work(out, manifest):
+        disparity = read_map(match / "disparity.tif")
+        confidence = read_map(match / "confidence.tif")
+        if confidence.shape != disparity.shape:
+            raise InputError(f"confidence is {confidence.shape} but disparity is {disparity.shape}", path=match)
+        keep = np.nan_to_num(confidence, nan=0.0) >= min_confidence
+        results = {}
+        with manifest.stage("points"):
+            if line_scan:
+                from ici_cli.heights import height_map, line_scan_points
+                from ici_cli.rectify.linescan import plan
+
+                if len(calibration.line_scan_cameras) != 1:
+                    raise InputError("holds several line-scan cameras", path=calib_path)
+                camera = next(iter(calibration.line_scan_cameras.values()))
+                rect = plan(camera)
+                try:
+                    points, heights = line_scan_points(disparity.astype(np.float64), rect, camera)
+                except ValueError as exc:
+                    raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
+                points[~keep] = np.nan
+                heights = np.where(keep, heights, np.nan)
+                colours = None
+                if stack:
+                    from ici_cli.texture import all_in_focus
+
+                    views = read_tiff(stack)
+                    if views.ndim != 3 or views.shape[1:] != disparity.shape:
+                        raise InputError(f"stack is {views.shape} but the disparity is {disparity.shape}", path=stack)
+                    texture = all_in_focus(views, disparity, list(rect.baselines), rect.reference_view)
+                    write_image(out.path("all_in_focus.png"), np.clip(np.round(texture), 0, 255).astype(np.uint8))
+                    colours = np.repeat((texture / 255.0)[..., None], 3, axis=2)
+                grid = height_map(points, heights, camera, spacing_mm=spacing_mm or None)
+                write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())
+                results["height_map"] = {"size": [int(grid.heights.shape[1]), int(grid.heights.shape[0])],
+                                         "spacing_mm": grid.spacing_mm,
+                                         "valid_percent": round(100 * float(np.isfinite(grid.heights).mean()), 2)}
+            else:
+                rigs = calibration.rigs
+                name = rig_name or (next(iter(rigs)) if len(rigs) == 1 else None)
+                if name not in rigs:
+                    raise InputError("name the rig with --rig", path=calib_path)
+                rig = rigs[name]
+                pair_name = pair or (next(iter(rig.pairs)) if len(rig.pairs) == 1 else None)
+                if pair_name not in rig.pairs:
+                    raise InputError(f"rig {name!r} has pairs {', '.join(rig.pairs)}: name one with --pair",
+                                     path=calib_path)
+                rect = rig.pairs[pair_name].rectification
+                if rect is None:
+                    raise InputError(f"pair {pair_name!r} has no rectification: use the calibration.json "
+                                     "that `ici rectify` wrote", path=calib_path)
+                expected = rect.image_size[::-1] if not rect.transposed else rect.image_size
+                if disparity.shape != tuple(expected):
+                    raise InputError(f"disparity is {disparity.shape[1]}x{disparity.shape[0]} but pair "
+                                     f"{pair_name!r} was rectified at {rect.image_size[0]}x{rect.image_size[1]}"
+                                     + (" (transposed)" if rect.transposed else ""), path=match)
+                points = pinhole_points(np.where(keep, disparity, np.nan), rect)
+                colours = None
+                if image:
+                    picture = read_image(image)
+                    picture = np.swapaxes(picture, 0, 1) if rect.transposed else picture
+                    if picture.shape[:2] != points.shape[:2]:
+                        raise InputError(f"image is {picture.shape[1]}x{picture.shape[0]}, the points "
+                                         f"{points.shape[1]}x{points.shape[0]}", path=image)
+                    rgb = picture if picture.ndim == 3 else np.repeat(picture[..., None], 3, axis=2)
+                    colours = rgb.astype(np.float64) / (65535.0 if rgb.dtype == np.uint16 else 255.0)
+                write_map(out.path("depth.tif"), points[..., 2].astype(np.float32),
+                          metadata={"units": "mm", "frame": "reference camera", "invalid": "NaN"})
+        with manifest.stage("write"):
+            try:
+                count = write_point_cloud(out.path(f"points.{fmt}"), points, colours, ascii=ascii_, voxel_mm=voxel_mm,
+                                          outliers=tuple(outliers) if outliers else None)
+            except ValueError as exc:
+                raise ProcessingError(str(exc)) from exc
+            except OSError as exc:
+                raise ProcessingError(str(exc)) from exc
+        finite = points[np.all(np.isfinite(points), axis=-1)]
+        results.update({"points": count, "mode": "line-scan" if line_scan else "pinhole",
+                        "bounds_mm": [finite.min(axis=0).round(3).tolist(), finite.max(axis=0).round(3).tolist()]})
+        return results
+
+    summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
+                              parameters={"pair": pair, "rig": rig_name, "format": fmt, "ascii": ascii_,
+                                          "min_confidence": min_confidence, "voxel_mm": voxel_mm,
+                                          "outliers": outliers, "spacing_mm": spacing_mm}, inputs=inputs, work=work)
+    res = summary["results"]
+    lines = ([f"{outdir}: up to date (same inputs and parameters)"] if summary["status"] == "skipped" else
+             [f"exported {res['points']} points ({res['mode']}) into {outdir}"]
+             + ([f"  height map {res['height_map']['size'][0]}×{res['height_map']['size'][1]} cells of "
+                 f"{res['height_map']['spacing_mm']} mm"] if "height_map" in res else []))
+    emit(ctx, summary, lines)

@@ -1,0 +1,74 @@
+"""3-D points from disparity: rectified pinhole pairs (OpenCV's Q matrix) and rectified line-scan stacks
+(``ici_cli.heights``), plus Open3D writing with the checks Open3D itself does not make."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ici_cli.rig import Rectification
+
+
+def pinhole_points(disparity: np.ndarray, rectification: Rectification) -> np.ndarray:
+    """Points (H, W, 3) in mm in the reference camera frame (NaN where the disparity is invalid or ≤ 0).
+
+    ``disparity`` is in the orientation the matcher saw (transposed for a transposed, vertical pair); the
+    points are per pixel of the rectified reference image in its own orientation (H × W).
+    Q maps (x, y, d, 1) to homogeneous points in the rectified reference frame; R1ᵀ turns them back into
+    the reference camera frame. Z = f·B/d.
+    """
+    d = np.asarray(disparity, np.float64)
+    if rectification.transposed:
+        d = d.T
+    h, w = d.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    Q = rectification.Q
+    homogeneous = np.stack([xx, yy, d, np.ones_like(d)], axis=-1) @ Q.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = homogeneous[..., :3] / homogeneous[..., 3:4]
+    bad = ~np.isfinite(d) | (d <= 0) | ~np.all(np.isfinite(points), axis=-1)
+    points[bad] = np.nan
+    return points @ rectification.R1  # R1ᵀ · p for row vectors: rectified → reference camera frame
+
+
+def write_point_cloud(path, points: np.ndarray, colours: np.ndarray | None = None, *, ascii: bool = False,
+                      voxel_mm: float = 0.0, outliers: tuple[int, float] | None = None) -> int:
+    """Write finite points (N, 3) mm with optional colours (N, 3) 0..1 as PLY or PCD (by suffix).
+
+    Optional voxel downsampling and statistical outlier removal (neighbours, std ratio). Returns the
+    number of points written; raises ValueError for an empty cloud and OSError when Open3D reports a
+    failed write (it returns False instead of raising).
+    """
+    from ici_cli.simulate.render import import_open3d
+
+    o3d = import_open3d()
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    keep = np.all(np.isfinite(points), axis=1)
+    if colours is not None:
+        colours = np.asarray(colours, np.float64).reshape(-1, 3)[keep]
+    points = points[keep]
+    if points.shape[0] == 0:
+        raise ValueError("no valid point to write (every disparity is invalid or below the confidence threshold)")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if colours is not None:
+        cloud.colors = o3d.utility.Vector3dVector(np.clip(colours, 0, 1))
+    if voxel_mm > 0:
+        cloud = cloud.voxel_down_sample(voxel_mm)
+    if outliers is not None:
+        cloud, _ = cloud.remove_statistical_outlier(nb_neighbors=int(outliers[0]), std_ratio=float(outliers[1]))
+    if len(cloud.points) == 0:
+        raise ValueError("no point is left after downsampling and outlier removal")
+    if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=ascii):
+        raise OSError(f"Open3D could not write {path}")
+    return len(cloud.points)
+
+
+def read_point_cloud(path) -> np.ndarray:
+    """Points (N, 3) of a PLY/PCD file; an unreadable or empty file is an error (Open3D returns an empty cloud)."""
+    from ici_cli.simulate.render import import_open3d
+
+    o3d = import_open3d()
+    cloud = o3d.io.read_point_cloud(str(path))
+    points = np.asarray(cloud.points)
+    if points.shape[0] == 0:
+        raise ValueError(f"{path}: no points (unreadable, empty or not a point cloud)")
+    return points

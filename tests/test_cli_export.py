@@ -1,0 +1,96 @@
+"""``ici export-pointcloud``: both modes through the command line, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ici_cli.cli.main import cli
+from ici_cli.io.calibration import write_calibration
+from ici_cli.io.images import write_tiff
+from ici_cli.io.maps import read_map, write_map
+from ici_cli.pointcloud import read_point_cloud
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def _match_dir(folder, disparity, confidence=None):
+    folder.mkdir()
+    write_map(folder / "disparity.tif", disparity)
+    write_map(folder / "confidence.tif", np.ones_like(disparity) if confidence is None else confidence)
+    return folder
+
+
+@pytest.fixture()
+def rectified_rig(tmp_path):
+    import cv2
+
+    from ici_cli.cameras import PinholeCamera
+    from ici_cli.rig import Calibration, Pose, Rectification, Rig, StereoPair
+
+    K = np.array([[500.0, 0, 159.5], [0, 500.0, 119.5], [0, 0, 1]])
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K, np.zeros(5), K, np.zeros(5), (320, 240), np.eye(3),
+                                                np.array([[-80.0], [0], [0]]), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    cams = {"left": PinholeCamera(K, np.zeros(5), (320, 240)), "right": PinholeCamera(K, np.zeros(5), (320, 240))}
+    rig = Rig("left", {"left": Pose.identity(), "right": Pose(np.eye(3), [-80.0, 0, 0])},
+              {"main": StereoPair("left", "right", Rectification(R1, R2, P1, P2, Q, (320, 240)))})
+    write_calibration(tmp_path / "calib.json", Calibration(cams, {"rig": rig}, {}, {}))
+    return tmp_path / "calib.json", P1[0, 0]
+
+
+def test_pinhole_export(tmp_path, rectified_rig):
+    calib, f = rectified_rig
+    disparity = np.random.default_rng(0).uniform(8, 40, (240, 320)).astype(np.float32)
+    disparity[:10] = np.nan
+    confidence = np.ones_like(disparity)
+    confidence[10:20] = 0.1
+    match = _match_dir(tmp_path / "m", disparity, confidence)
+    result = run("--json", "export-pointcloud", match, "--calib", calib, "--min-confidence", 0.5, "-o", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    depth = read_map(tmp_path / "out" / "depth.tif")
+    ok = np.isfinite(depth)
+    assert ok.sum() == 220 * 320  # NaN rows and low-confidence rows dropped
+    assert np.allclose(depth[ok], (f * 80.0 / disparity)[ok], rtol=1e-5)  # Z = f·B/d
+    assert read_point_cloud(tmp_path / "out" / "points.ply").shape == (220 * 320, 3)  # same count read back
+    assert json.loads(result.output)["results"]["points"] == 220 * 320
+
+
+def test_line_scan_export(tmp_path):
+    from ici_cli.io.atomic import OutputFolder
+    from ici_cli.io.sample import write_sample
+    from ici_cli.simulate import simulate
+
+    sample = simulate("ici", width=64, rows=5, intrinsics_boards=0, transport_positions=())
+    with OutputFolder(tmp_path / "ici") as out:
+        write_sample(out, sample)
+    folder = tmp_path / "ici"
+    assert run("rectify", folder / "capture.tif", "--calib", folder / "calibration.json", "-o", tmp_path / "r").exit_code == 0
+    stack_shape = json.loads((tmp_path / "r" / "manifest.json").read_text())["results"]
+    disparity = np.zeros((stack_shape["triggers"], stack_shape["width"]), np.float32)  # everything on the stage
+    match = _match_dir(tmp_path / "m", disparity)
+    result = run("--json", "export-pointcloud", match, "--calib", folder / "calibration.json", "--stack",
+                 tmp_path / "r" / "rectified.tif", "--format", "pcd", "-o", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    heights = read_map(tmp_path / "out" / "height_map.tif")
+    assert np.nanmax(np.abs(heights)) < 1e-6
+    assert (tmp_path / "out" / "all_in_focus.png").is_file()
+    assert read_point_cloud(tmp_path / "out" / "points.pcd").shape[0] == disparity.size
+
+
+def test_errors(tmp_path, rectified_rig):
+    calib, _ = rectified_rig
+    (tmp_path / "empty").mkdir()
+    result = run("export-pointcloud", tmp_path / "empty", "--calib", calib, "-o", tmp_path / "o1")
+    assert result.exit_code == 2 and "has no disparity.tif" in result.output
+    match = _match_dir(tmp_path / "m", np.ones((100, 100), np.float32))
+    result = run("export-pointcloud", match, "--calib", calib, "-o", tmp_path / "o2")
+    assert result.exit_code == 2 and "rectified at 320x240" in result.output
+    match = _match_dir(tmp_path / "m2", np.full((240, 320), np.nan, np.float32))
+    result = run("export-pointcloud", match, "--calib", calib, "-o", tmp_path / "o3")
+    assert result.exit_code == 1 and "no valid point" in result.output
+    assert not any((tmp_path / n).exists() for n in ("o1", "o2", "o3"))
