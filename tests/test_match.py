@@ -230,3 +230,24 @@ def test_opencv_backend_produces_the_same_maps():
 def test_bad_input_is_refused(left, right, params, message):
     with pytest.raises(ValueError, match=message):
         match_pair(left, right, params)
+
+
+def test_weighted_median_denoising_smooths_flat_regions_and_keeps_the_edge():
+    from ici_cli.match.refine import weighted_median
+
+    rng = np.random.default_rng(8)
+    guide = np.full((60, 80), 60.0)
+    guide[:, 40:] = 200.0  # the image edge the depth edge follows
+    truth = np.where(np.arange(80)[None, :] < 40, 5.0, 15.0) * np.ones((60, 1))
+    noisy = (truth + rng.normal(0, 0.3, truth.shape)).astype(np.float32)
+    smoothed = weighted_median(noisy, guide, radius=5)
+    flat = np.s_[:, 5:35]
+    assert np.std(smoothed[flat] - truth[flat]) < 0.5 * np.std(noisy[flat] - truth[flat])
+    # the edge stays where it was: no column near it is pulled towards the other side
+    assert np.all(np.abs(smoothed[:, 36:44] - truth[:, 36:44]) < 1.0)
+
+
+def test_unknown_denoising_is_refused():
+    with pytest.raises(ValueError, match="unknown denoising"):
+        match_pair(np.zeros((20, 40), np.uint8), np.zeros((20, 40), np.uint8),
+                   MatchParameters(max_disparity=3, denoise="bilateral"))

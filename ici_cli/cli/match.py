@@ -32,6 +32,8 @@ HELP = {
     "speckle_range": "Disparity difference (px) that separates speckle regions.",
     "median": "Median filter size on the disparity (1, 3 or 5).",
     "fill": "Fill invalid pixels (from the background side) for a dense map.",
+    "denoise": "Edge-aware denoising of the dense map: none or weighted_median (guided by the reference).",
+    "denoise_radius": "Window radius of the weighted median, px.",
     "max_memory": "Memory budget in bytes for the volumes; larger images run in overlapping strips.",
     "strip_overlap": "Rows of context above and below each strip.",
     "occlusion": "Multi-view: 'sides' uses one side's views where the other side is occluded; 'none'.",

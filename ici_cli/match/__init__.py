@@ -39,6 +39,8 @@ class MatchParameters:
     speckle_size: int = 100
     speckle_range: float = 2.0  # px
     median: int = 5
+    denoise: str = "none"  # "weighted_median": edge-aware denoising guided by the reference image
+    denoise_radius: int = 7
     fill: bool = True
     occlusion: str = "sides"  # multi-view: "sides" = use one side's views where the other is occluded
     occlusion_margin: int = 8  # cost units a side must beat the mean of all views by to be used alone

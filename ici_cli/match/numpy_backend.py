@@ -19,6 +19,7 @@ from ici_cli.match.refine import (
     remove_speckles,
     second_best,
     subpixel,
+    weighted_median,
 )
 from ici_cli.match.sgm import SgmPenalties, aggregate
 
@@ -44,6 +45,8 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
 
     if params.cost not in COSTS:
         raise ValueError(f"unknown cost {params.cost!r} (known: {', '.join(sorted(COSTS))})")
+    if params.denoise not in ("none", "weighted_median"):
+        raise ValueError(f"unknown denoising {params.denoise!r} (known: none, weighted_median)")
     cost = COSTS[params.cost]
     window = tuple(params.census_window)
     shifts = params.labels * baseline
@@ -125,6 +128,8 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
         disparity = fill_holes(disparity, valid)
         if np.isfinite(disparity).all():
             disparity = median_filter(disparity, params.median)
+            if params.denoise == "weighted_median":
+                disparity = weighted_median(disparity, reference_grey, radius=params.denoise_radius)
     else:
         # the median runs on the filled map, so no invalid value leaks into a valid pixel's neighbourhood
         filled = fill_holes(disparity, valid)

@@ -121,3 +121,13 @@ def median_filter(disparity: np.ndarray, size: int) -> np.ndarray:
     if size not in (3, 5):
         raise ValueError("median size must be 1, 3 or 5")
     return cv2.medianBlur(np.ascontiguousarray(disparity, np.float32), size)
+
+
+def weighted_median(disparity: np.ndarray, guide: np.ndarray, *, radius: int = 7, sigma: float = 25.5) -> np.ndarray:
+    """Edge-aware denoising: the median of the window weighted by intensity similarity to the centre
+    (Zhang et al. 2014, OpenCV contrib ``ximgproc.weightedMedianFilter``): noise in flat regions is
+    smoothed while depth edges that follow image edges stay sharp. NaN-free float input."""
+    import cv2
+
+    guide8 = np.clip(np.round(np.asarray(guide, np.float32)), 0, 255).astype(np.uint8)
+    return cv2.ximgproc.weightedMedianFilter(guide8, np.ascontiguousarray(disparity, np.float32), radius, sigma)
