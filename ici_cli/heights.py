@@ -17,13 +17,15 @@ from ici_cli.cameras import MultiLineScanCamera, stage_basis
 from ici_cli.rectify.linescan import LineScanRectification
 
 
-def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification,
-                     camera: MultiLineScanCamera) -> tuple[np.ndarray, np.ndarray]:
+def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points at trigger 0, (T, W', 3) mm, and heights above the stage, (T, W') mm.
 
     ``disparity`` is the reference view's disparity (T, W') in triggers per unit baseline (NaN = none),
-    as ``ici match --views rectified.tif --vertical`` writes it.
+    as ``ici match --views rectified.tif --vertical`` writes it. The geometry is the one the
+    rectification assumed (``rectification.camera``): for an uncalibrated rectification an ideal rig,
+    so that its heights are what an uncalibrated system would report.
     """
+    camera = rectification.camera
     K = camera.camera.K
     f, fy, cu, cv = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     triggers, width = disparity.shape

@@ -19,7 +19,7 @@ def rig():
 def test_zero_disparity_is_the_stage(rig):
     camera, rect = rig
     disparity = np.zeros((50, rect.u_virtual.size))
-    points, heights = line_scan_points(disparity, rect, camera)
+    points, heights = line_scan_points(disparity, rect)
     assert np.max(np.abs(heights)) < 1e-9  # every point lies on the stage plane
     # consecutive triggers are one step apart along the transport
     step = points[1:] - points[:-1]
@@ -30,7 +30,7 @@ def test_disparity_maps_to_the_height_the_rectification_promises(rig):
     camera, rect = rig
     d = 0.8  # triggers per unit baseline
     disparity = np.full((20, rect.u_virtual.size), d)
-    _, heights = line_scan_points(disparity, rect, camera)
+    _, heights = line_scan_points(disparity, rect)
     # rectified.json's height_per_disparity is the same geometry in closed form
     assert np.allclose(heights, d * rect.height_per_disparity[None, :], rtol=1e-9)
 
@@ -40,7 +40,7 @@ def test_points_project_back_to_their_pixels(rig):
     camera, rect = rig
     rng = np.random.default_rng(0)
     disparity = rng.uniform(0, 1.5, (30, rect.u_virtual.size))
-    points, _ = line_scan_points(disparity, rect, camera)
+    points, _ = line_scan_points(disparity, rect)
     triggers, columns = camera.track(points.reshape(-1, 3))
     ref = rect.reference_view
     k = np.repeat(np.arange(30), rect.u_virtual.size)
@@ -53,7 +53,7 @@ def test_height_map_grid(rig):
     camera, rect = rig
     disparity = np.zeros((400, rect.u_virtual.size))
     disparity[150:250, 40:90] = 0.5
-    points, heights = line_scan_points(disparity, rect, camera)
+    points, heights = line_scan_points(disparity, rect)
     hm = height_map(points, heights, camera)
     assert hm.spacing_mm == camera.step_mm
     assert np.nanmax(hm.heights) == pytest.approx(np.max(heights), rel=1e-6)

@@ -76,7 +76,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, 
                 camera = next(iter(calibration.line_scan_cameras.values()))
                 rect = plan(camera)
                 try:
-                    points, heights = line_scan_points(disparity.astype(np.float64), rect, camera)
+                    points, heights = line_scan_points(disparity.astype(np.float64), rect)
                 except ValueError as exc:
                     raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
                 points[~keep] = np.nan
@@ -91,7 +91,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, 
                     texture = all_in_focus(views, disparity, list(rect.baselines), rect.reference_view)
                     write_image(out.path("all_in_focus.png"), np.clip(np.round(texture), 0, 255).astype(np.uint8))
                     colours = np.repeat((texture / 255.0)[..., None], 3, axis=2)
-                grid = height_map(points, heights, camera, spacing_mm=spacing_mm or None)
+                grid = height_map(points, heights, rect.camera, spacing_mm=spacing_mm or None)
                 write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())
                 results["height_map"] = {"size": [int(grid.heights.shape[1]), int(grid.heights.shape[0])],
                                          "spacing_mm": grid.spacing_mm,

@@ -54,6 +54,7 @@ class LineScanRectification:
     height_per_disparity: np.ndarray
     rotation: np.ndarray
     calibrated: bool
+    camera: MultiLineScanCamera  # the geometry this rectification assumes (an ideal rig when uncalibrated)
 
     def to_dict(self) -> dict:
         return {
@@ -79,9 +80,13 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
     ref = views // 2 if reference_view is None else reference_view
     if calibrated:
         camera, t = cam.camera, cam.transport_direction
+        assumed = cam
     else:
         camera = PinholeCamera(cam.camera.K, np.zeros(5), cam.camera.image_size)
         t = np.array([0.0, 1.0, 0.0]) if cam.transport_direction[1] >= 0 else np.array([0.0, -1.0, 0.0])
+        # the ideal rig also has a stage parallel to the sensor, at the calibrated distance on the axis
+        plane = Plane(np.array([0.0, 0.0, 1.0]), cam.stage_plane.distance_mm / cam.stage_plane.normal[2])
+        assumed = MultiLineScanCamera(camera, cam.sensor_rows, t, cam.step_mm, cam.column_offset, cam.width, plane)
     R = virtual_rotation(t)
     K = cam.camera.K
     f, cu, cv = K[0, 0], K[0, 2], K[1, 2]
@@ -117,7 +122,7 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
     # stage is h = (Z'_stage − Z') · distance / Z'_stage (the stage plane in the virtual frame)
     height_per_disparity = fy * step / unit * (distance / stage_depth)
     return LineScanRectification(ref, sample_columns, offsets, u_virtual, v_virtual, stage_depth, baselines, unit,
-                                 height_per_disparity, R, calibrated)
+                                 height_per_disparity, R, calibrated, assumed)
 
 
 def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> np.ndarray:

@@ -1,0 +1,143 @@
+"""The ICI chain on the default sample (a preview of issue 5's benchmark): calibrated against
+uncalibrated, heights against the simulator's ground truth, and the pictures in docs/images/.
+
+Run: .venv/bin/python benchmarks/bench_ici.py   (about a minute; writes docs/images/ici_*.png)
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import table  # noqa: E402
+
+SAMPLE = ROOT / "sample_data" / "ici"
+IMAGES = ROOT / "docs" / "images"
+ICI = str(ROOT / ".venv" / "bin" / "ici")
+
+
+def ici(*args):
+    result = subprocess.run([ICI, *map(str, args)], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr)
+
+
+def regions(grid, objects):
+    """Pixel boxes of the GT's steps and coins on our height map's grid (1 mm in from the edges)."""
+    def box(a_range, b_range, shrink):
+        c0 = int(np.ceil((a_range[0] + shrink - grid.a0_mm) / grid.spacing_mm))
+        c1 = int(np.floor((a_range[1] - shrink - grid.a0_mm) / grid.spacing_mm))
+        r0 = int(np.ceil((b_range[0] + shrink - grid.b0_mm) / grid.spacing_mm))
+        r1 = int(np.floor((b_range[1] - shrink - grid.b0_mm) / grid.spacing_mm))
+        return c0, r0, c1, r1
+
+    out = {f"step {s['height_mm']}": box(s["a_range_mm"], s["b_range_mm"], 1.0) for s in objects["steps"]}
+    for coin in objects["coins"]:
+        a, b = coin["centre_ab_mm"]
+        r = (coin["diameter_mm"] / 2 - 1.5) / 1.5
+        out[coin["name"]] = box((a - r, a + r), (b - r, b + r), 0.0)
+    return out
+
+
+def truth_on_grid(grid, gt, gt_grid):
+    """The GT height map resampled (nearest) onto our grid's cells."""
+    rows, cols = np.mgrid[0:grid.heights.shape[0], 0:grid.heights.shape[1]]
+    a = grid.a0_mm + cols * grid.spacing_mm
+    b = grid.b0_mm + rows * grid.spacing_mm
+    gc = np.round((a - gt_grid["a0_mm"]) / gt_grid["spacing_mm"]).astype(int)
+    gr = np.round((b - gt_grid["b0_mm"]) / gt_grid["spacing_mm"]).astype(int)
+    inside = (gr >= 0) & (gr < gt.shape[0]) & (gc >= 0) & (gc < gt.shape[1])
+    out = np.full(grid.heights.shape, np.nan, np.float32)
+    out[inside] = gt[gr[inside], gc[inside]]
+    return out
+
+
+def render_cloud(points, values, path, size=(900, 600)):
+    """An oblique orthographic splat of the point cloud, coloured by height, z-buffered (no display needed)."""
+    import cv2
+
+    from ici_cli.io.maps import colorize
+
+    ok = np.all(np.isfinite(points), axis=1) & np.isfinite(values)
+    p, v = points[ok], values[ok]
+    p = p - p.mean(axis=0)
+    angle = np.radians(55)
+    R = np.array([[1, 0, 0], [0, np.cos(angle), -np.sin(angle)], [0, np.sin(angle), np.cos(angle)]])
+    q = p @ R.T
+    scale = 0.9 * min(size[0] / np.ptp(q[:, 0]), size[1] / np.ptp(q[:, 1]))
+    x = np.round((q[:, 0] - q[:, 0].min()) * scale).astype(int)
+    y = np.round((q[:, 1] - q[:, 1].min()) * scale).astype(int)
+    depth = q[:, 2]
+    order = np.argsort(-depth)  # far first, near points overwrite
+    image = np.zeros((y.max() + 1, x.max() + 1, 3), np.uint8)
+    colours = colorize(v[order][None, :], vmin=-0.1, vmax=2.7)[0]
+    image[y[order], x[order]] = colours
+    image = cv2.dilate(image, np.ones((2, 2), np.uint8))
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+
+
+def main() -> None:
+    from ici_cli.heights import height_map, line_scan_points
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.images import write_image
+    from ici_cli.io.maps import colorize, read_map
+    from ici_cli.measure import measure
+    from ici_cli.rectify.linescan import plan
+
+    IMAGES.mkdir(parents=True, exist_ok=True)
+    objects = json.loads((SAMPLE / "ground_truth" / "objects.json").read_text())
+    gt = read_map(SAMPLE / "ground_truth" / "height_map.tif")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
+            SAMPLE / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
+            SAMPLE / "capture.tif", "-o", work / "calib.json")
+        camera = read_calibration(work / "calib.json").line_scan_cameras["ici"]
+        for label, flag in (("calibrated", []), ("uncalibrated", ["--uncalibrated"])):
+            start = time.perf_counter()
+            ici("rectify", SAMPLE / "capture.tif", "--calib", work / "calib.json", *flag, "-o", work / f"r_{label}")
+            t_rectify = time.perf_counter() - start
+            start = time.perf_counter()
+            ici("match", "--views", work / f"r_{label}/rectified.tif", "--vertical", "--min-disparity", -0.4,
+                "--max-disparity", 1.4, "--disparity-step", 0.02, "--p1", 8, "-o", work / f"m_{label}")
+            t_match = time.perf_counter() - start
+            disparity = read_map(work / f"m_{label}/disparity.tif").astype(np.float64)
+            rect = plan(camera, calibrated=(label == "calibrated"))
+            points, heights = line_scan_points(disparity, rect)
+            grid = height_map(points, heights, rect.camera)
+            stats = {s.name: s for s in measure(grid.heights, regions(grid, objects["objects"]))}
+            steps = [s for s in objects["objects"]["steps"]]
+            errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in steps]
+            coins = {c["name"]: 100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1)
+                     for c in objects["objects"]["coins"]}
+            truth = truth_on_grid(grid, gt, objects["height_map_grid"])
+            error = grid.heights - truth
+            inner = np.isfinite(error)
+            px = disparity.size
+            rows.append([label, f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
+                         f"{coins['10c']:+.2f} %", f"{coins['2c']:+.2f} %",
+                         f"{1000 * np.nanmedian(np.abs(error[inner])):.1f}",
+                         f"{100 * np.mean(np.abs(error[inner]) > 0.05):.1f}",
+                         f"{px / (t_rectify + t_match) / 1e6:.3f}"])
+            write_image(IMAGES / f"ici_height_map_{label}.png", colorize(grid.heights, vmin=-0.1, vmax=2.7), overwrite=True)
+            write_image(IMAGES / f"ici_error_map_{label}.png", colorize(error, vmin=-0.1, vmax=0.1), overwrite=True)
+            if label == "calibrated":
+                render_cloud(points.reshape(-1, 3), heights.reshape(-1), IMAGES / "ici_point_cloud.png")
+    print("ICI chain on sample_data/ici (calibrate ici → rectify → match --views --vertical → heights → measure);"
+          " errors against the simulator's height map\n")
+    print(table(["rectification", "step RMS error µm", "10 c thickness", "2 c thickness", "median |Δh| µm",
+                 "cells off by > 50 µm %", "rectify + match Mpx/s"], rows))
+
+
+if __name__ == "__main__":
+    main()
