@@ -251,3 +251,12 @@ def test_unknown_denoising_is_refused():
     with pytest.raises(ValueError, match="unknown denoising"):
         match_pair(np.zeros((20, 40), np.uint8), np.zeros((20, 40), np.uint8),
                    MatchParameters(max_disparity=3, denoise="bilateral"))
+
+
+def test_fast_subpixel_census_recovers_fractional_disparity():
+    # --no-subpixel-census: census from the nearest whole shift, AD from the resampled image
+    truth = np.full((64, 160), 6.3, np.float32)
+    left, right = _warp_pair(truth, seed=9)
+    params = MatchParameters(min_disparity=2, max_disparity=10, disparity_step=0.1, p1=8, subpixel_census=False)
+    result = match_pair(left, right, params)
+    assert np.median(np.abs(result.disparity[4:-4, 24:-4] - 6.3)) < 0.1

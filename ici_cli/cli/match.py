@@ -38,6 +38,8 @@ HELP = {
     "strip_overlap": "Rows of context above and below each strip.",
     "occlusion": "Multi-view: 'sides' uses one side's views where the other side is occluded; 'none'.",
     "occlusion_margin": "Multi-view: cost units a side must beat the mean of all views by.",
+    "subpixel_census": "Sub-pixel labels: census of the resampled image (exact); --no-subpixel-census takes the "
+                       "nearest whole shift's census (about 2× faster).",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",

@@ -138,12 +138,14 @@ def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None
 
 @register_cost("ad_census")
 def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None, lambda_census: float = 30.0,
-                   lambda_ad: float = 10.0):
+                   lambda_ad: float = 10.0, census_other: np.ndarray | None = None,
+                   census_shifts: np.ndarray | None = None):
     """AD-census (Mei et al., 2011): ρ(census, λc) + ρ(mean |ΔI| over colour, λAD), ρ(c, λ) = 1 − e^(−c/λ).
 
     Each robust term is a 256-entry lookup table scaled to half of COST_MAX, so a shift costs an XOR,
     a popcount, an absolute difference and two table lookups (OpenCV's SIMD kernels for the 8-bit
-    steps).
+    steps). ``census_other`` / ``census_shifts``: take the census term from these bits at these shifts
+    instead (the nearest whole shift of the unresampled image, for fast sub-pixel volumes).
     """
     import cv2
 
@@ -157,18 +159,33 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     channels = 1 if np.ndim(reference) == 2 else np.shape(reference)[2]
     mean = np.full((1, channels), 1.0 / channels, np.float32)  # cv2.transform: mean over colour
     ref8, other8 = _to_uint8(reference), _to_uint8(other)
-    ref_bits, other_bits = census_pair(grey_ref, grey_other, window, cache)
+    if census_other is None:
+        ref_bits, other_bits = census_pair(grey_ref, grey_other, window, cache)
+        census_shifts = shifts
+    else:
+        key = ("census", tuple(window))
+        ref_bits = cache[key] if cache is not None and key in cache else census_transform(grey_ref, window)
+        if cache is not None:
+            cache[key] = ref_bits
+        other_bits = census_other
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):
         for j in part:
             plane = volume[:, :, j]
             plane[:] = COST_MAX
-            s = int(shifts[j])
-            if abs(s) >= w:
+            s, c = int(shifts[j]), int(census_shifts[j])
+            if max(abs(s), abs(c)) >= w:
                 continue
-            ref_cols, other_cols = _columns(s, w)
-            hamming = np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])
+            if s == c:
+                ref_cols, other_cols = _columns(s, w)
+                hamming = np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])
+            else:  # the census term at its own whole shift (no match there: the largest distance)
+                full = np.full((h, w), bits, np.uint8)
+                rc, oc = _columns(c, w)
+                full[:, rc] = np.bitwise_count(ref_bits[:, rc] ^ other_bits[:, oc])
+                ref_cols, other_cols = _columns(s, w)
+                hamming = np.ascontiguousarray(full[:, ref_cols])
             diff = cv2.absdiff(ref8[:, ref_cols], other8[:, other_cols])
             ad = diff if channels == 1 else cv2.transform(diff, mean)
             plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))

@@ -65,11 +65,21 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
         # image and census-transforms it, OpenCV kernels that release the GIL
         first_fraction, first_group = groups[0]
 
+        extra = {}
+        if not params.subpixel_census and params.cost == "ad_census":
+            # census from the nearest whole shift of the image as recorded: one census per view, not per group
+            from ici_cli.match.costs import _grey, census_transform
+
+            extra["census_other"] = census_transform(_grey(other), window)
+
         def fill(item):
             fraction, group = item
             shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), fraction)[0]
             planes = np.empty((h, w, group.size), np.uint8)
-            cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes, cache=cache)
+            options = dict(extra)
+            if extra:
+                options["census_shifts"] = (whole[group] + (1 if fraction >= 0.5 else 0)).astype(np.int64)
+            cost(reference, shifted, whole[group].astype(np.int64), window=window, out=planes, cache=cache, **options)
             volume[:, group, :] = planes.transpose(0, 2, 1)
 
         fill(groups[0])
