@@ -120,12 +120,25 @@ def main() -> None:
             errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in steps]
             coins = {c["name"]: 100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1)
                      for c in objects["objects"]["coins"]}
+            # as a user measures a coin: its centre against a strip of bare stage just downstream (--reference)
+            relative = {}
+            for coin in objects["objects"]["coins"]:
+                a, b = coin["centre_ab_mm"]
+                r = coin["diameter_mm"] / 2
+                boxes = regions(grid, {"steps": [], "coins": []})
+                boxes["coin"] = regions(grid, {"steps": [], "coins": [coin]})[coin["name"]]
+                boxes["stage"] = regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
+                                                           "b_range_mm": [b + r + 0.5, b + r + 5.5]}],
+                                                "coins": []})["step s"]
+                near = {x.name: x for x in measure(grid.heights, boxes, "stage")}
+                relative[coin["name"]] = 100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1)
             truth = truth_on_grid(grid, gt, objects["height_map_grid"])
             error = grid.heights - truth
             inner = np.isfinite(error)
             px = disparity.size
             rows.append([label, f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
-                         f"{coins['10c']:+.2f} %", f"{coins['2c']:+.2f} %",
+                         f"{coins['10c']:+.2f} % / {relative['10c']:+.2f} %",
+                         f"{coins['2c']:+.2f} % / {relative['2c']:+.2f} %",
                          f"{1000 * np.nanmedian(np.abs(error[inner])):.1f}",
                          f"{100 * np.mean(np.abs(error[inner]) > 0.05):.1f}",
                          f"{px / (t_rectify + t_match) / 1e6:.3f}"])
@@ -135,7 +148,8 @@ def main() -> None:
                 render_cloud(points.reshape(-1, 3), heights.reshape(-1), IMAGES / "ici_point_cloud.png")
     print("ICI chain on sample_data/ici (calibrate ici → rectify → match --views --vertical → heights → measure);"
           " errors against the simulator's height map\n")
-    print(table(["rectification", "step RMS error µm", "10 c thickness", "2 c thickness", "median |Δh| µm",
+    print(table(["rectification", "step RMS error µm", "10 c: above stage plane / above nearby stage",
+                 "2 c: above stage plane / above nearby stage", "median |Δh| µm",
                  "cells off by > 50 µm %", "rectify + match Mpx/s"], rows))
 
 
