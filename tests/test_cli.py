@@ -133,3 +133,10 @@ def test_json_error_output(tmp_path):
 def test_completion_script(shell):
     result = run("completion", shell)
     assert result.exit_code == 0 and "_ICI_COMPLETE" in result.output
+
+
+def test_config_key_typo_in_a_top_level_command_is_refused(tmp_path):
+    config = tmp_path / "ici.toml"
+    config.write_text("[match]\nmax_disparty = 5\n")
+    result = run("--config", str(config), "match", "a.png", "b.png", "-o", str(tmp_path / "o"))
+    assert result.exit_code == 2 and "[match] has no option max_disparty" in result.output

@@ -113,6 +113,9 @@ class IciGroup(click.Group):
         module_name, attribute = self.lazy[name][0].split(":")
         command = getattr(importlib.import_module(module_name), attribute)
         self.commands[name] = command
+        table = (ctx.default_map or {}).get(name)
+        if table:
+            check_config_table(click.Context(command, parent=ctx, info_name=name, default_map=table), command)
         return command
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:

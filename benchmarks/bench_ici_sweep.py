@@ -1,0 +1,86 @@
+"""The ICI chain over a sweep of transport skews and sensor-row counts (issue 5's sweep; a preview).
+
+Each configuration is simulated, calibrated with `ici calibrate ici`, rectified, matched and measured;
+step heights and coin thicknesses (against the nearby stage) are compared with the simulator's truth,
+calibrated and uncalibrated. Run: .venv/bin/python benchmarks/bench_ici_sweep.py  (about 4 minutes)
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.bench_ici import regions  # noqa: E402
+from benchmarks.common import table  # noqa: E402
+
+ICI = str(ROOT / ".venv" / "bin" / "ici")
+
+
+def ici(*args):
+    result = subprocess.run([ICI, *map(str, args)], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr)
+
+
+def run(work: Path, skew: float, rows: int) -> list:
+    from ici_cli.heights import height_map, line_scan_points
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.maps import read_map
+    from ici_cli.measure import measure
+    from ici_cli.rectify.linescan import plan
+
+    folder = work / f"s{skew}_r{rows}"
+    ici("simulate", "ici", folder, "--skew-deg", skew, "--t3", round(skew / 100, 4), "--rows", rows)
+    objects = json.loads((folder / "ground_truth/objects.json").read_text())["objects"]
+    ici("calibrate", "ici", "--intrinsics", f"{folder}/calibration_images/intrinsics/*.png", "--transport",
+        folder / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture", folder / "capture.tif",
+        "-o", folder / "calib.json")
+    camera = read_calibration(folder / "calib.json").line_scan_cameras["ici"]
+    out = []
+    for label, flag in (("calibrated", []), ("uncalibrated", ["--uncalibrated"])):
+        ici("rectify", folder / "capture.tif", "--calib", folder / "calib.json", *flag, "-o", folder / f"r_{label}")
+        ici("match", "--views", folder / f"r_{label}/rectified.tif", "--vertical", "--min-disparity", -0.4,
+            "--max-disparity", 1.4, "--disparity-step", 0.02, "--p1", 8, "-o", folder / f"m_{label}")
+        rect = plan(camera, calibrated=(label == "calibrated"))
+        points, heights = line_scan_points(read_map(folder / f"m_{label}/disparity.tif").astype(np.float64), rect)
+        grid = height_map(points, heights, rect.camera)
+        boxes = regions(grid, {"steps": objects["steps"], "coins": []})
+        stats = {s.name: s for s in measure(grid.heights, boxes, f"step {objects['steps'][0]['height_mm']}")}
+        first = objects["steps"][0]["height_mm"]
+        # step heights relative to the first step (a user's --reference), against the truth
+        errors = [stats[f"step {s['height_mm']}"].difference_um / 1000 - (s["height_mm"] - first)
+                  for s in objects["steps"][1:]]
+        coins = []
+        for coin in objects["coins"]:
+            a, b = coin["centre_ab_mm"]
+            r = coin["diameter_mm"] / 2
+            c_boxes = {"coin": regions(grid, {"steps": [], "coins": [coin]})[coin["name"]],
+                       "stage": regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
+                                                           "b_range_mm": [b + r + 0.5, b + r + 5.5]}],
+                                               "coins": []})["step s"]}
+            near = {x.name: x for x in measure(grid.heights, c_boxes, "stage")}
+            coins.append(100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1))
+        out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
+                    f"{coins[0]:+.2f} %", f"{coins[1]:+.2f} %"])
+    return out
+
+
+def main() -> None:
+    rows_out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for skew, rows in ((0.0, 9), (2.0, 9), (5.0, 9), (2.0, 5), (2.0, 13)):
+            rows_out += run(Path(tmp), skew, rows)
+    print("ICI sweep (t3 = skew/100; step heights relative to the first step, coins against the nearby stage)\n")
+    print(table(["skew", "rows", "rectification", "step RMS error µm", "10 c", "2 c"], rows_out))
+
+
+if __name__ == "__main__":
+    main()
