@@ -53,10 +53,11 @@ def run(work: Path, skew: float, rows: int) -> list:
         points, heights = line_scan_points(read_map(folder / f"m_{label}/disparity.tif").astype(np.float64), rect)
         grid = height_map(points, heights, rect.camera)
         boxes = regions(grid, {"steps": objects["steps"], "coins": []})
-        stats = {s.name: s for s in measure(grid.heights, boxes, f"step {objects['steps'][0]['height_mm']}")}
-        first = objects["steps"][0]["height_mm"]
-        # step heights relative to the first step (a user's --reference), against the truth
-        errors = [stats[f"step {s['height_mm']}"].difference_um / 1000 - (s["height_mm"] - first)
+        stats = {s.name: s for s in measure(grid.heights, boxes)}
+        first = objects["steps"][0]
+        base = stats[f"step {first['height_mm']}"].median_um / 1000
+        # each step's median height minus the first step's (no plane extrapolated over 24 mm), against the truth
+        errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - base - (s["height_mm"] - first["height_mm"])
                   for s in objects["steps"][1:]]
         coins = []
         for coin in objects["coins"]:
@@ -78,7 +79,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for skew, rows in ((0.0, 9), (2.0, 9), (5.0, 9), (2.0, 5), (2.0, 13)):
             rows_out += run(Path(tmp), skew, rows)
-    print("ICI sweep (t3 = skew/100; step heights relative to the first step, coins against the nearby stage)\n")
+    print("ICI sweep (t3 = skew/100; step heights as differences of region medians to the first step, coins against the nearby stage)\n")
     print(table(["skew", "rows", "rectification", "step RMS error µm", "10 c", "2 c"], rows_out))
 
 
