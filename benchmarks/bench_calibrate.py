@@ -6,9 +6,7 @@ Run: .venv/bin/python benchmarks/bench_calibrate.py
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -19,17 +17,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import table  # noqa: E402
+from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 DATA = Path(os.environ.get("ICI_SHARED_DATA", ROOT.parent / "shared" / "data"))
-ICI = str(ROOT / ".venv" / "bin" / "ici")
 
-
-def ici(*args) -> dict:
-    result = subprocess.run([ICI, "--json", *map(str, args)], capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(result.stderr)
-    return json.loads(result.stdout.strip().splitlines()[-1])
 
 
 def chessboard(work: Path) -> str:
@@ -72,7 +63,7 @@ def line_scan(work: Path) -> str:
     from ici_cli.io.sample import write_sample
     from ici_cli.rectify.linescan import plan, rectified_position
     from ici_cli.simulate import simulate
-    from ici_cli.simulate.ici import _stage_frame
+    from ici_cli.cameras import stage_frame
 
     rows = []
     for skew, t3 in ((0.0, 0.0), (1.0, 0.01), (2.0, 0.02), (3.5, 0.035), (5.0, 0.05)):
@@ -87,7 +78,7 @@ def line_scan(work: Path) -> str:
         true = sample.calibration.line_scan_cameras["ici"]
         angle = float(np.degrees(np.arccos(np.clip(ours.transport_direction @ true.transport_direction, -1, 1))))
         step = 100 * (ours.step_mm / true.step_mm - 1)
-        basis, origin = _stage_frame(true, 250.0)
+        basis, origin = stage_frame(true)
         rng = np.random.default_rng(0)
         points = origin + np.stack([rng.uniform(-5, 5, 300), rng.uniform(-30, 10, 300), np.zeros(300)], 1) @ basis
         triggers, columns = true.track(points)

@@ -7,7 +7,6 @@ Run: .venv/bin/python benchmarks/bench_ici.py   (about a minute; writes docs/ima
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -18,17 +17,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import table  # noqa: E402
+from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 SAMPLE = ROOT / "sample_data" / "ici"
 IMAGES = ROOT / "docs" / "images"
-ICI = str(ROOT / ".venv" / "bin" / "ici")
 
-
-def ici(*args):
-    result = subprocess.run([ICI, *map(str, args)], capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(result.stderr)
 
 
 def regions(grid, objects):

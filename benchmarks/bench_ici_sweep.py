@@ -8,7 +8,6 @@ calibrated and uncalibrated. Run: .venv/bin/python benchmarks/bench_ici_sweep.py
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -19,15 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_ici import regions  # noqa: E402
-from benchmarks.common import table  # noqa: E402
-
-ICI = str(ROOT / ".venv" / "bin" / "ici")
+from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 
-def ici(*args):
-    result = subprocess.run([ICI, *map(str, args)], capture_output=True, text=True)
-    if result.returncode != 0:
-        raise RuntimeError(result.stderr)
 
 
 def run(work: Path, skew: float, rows: int) -> list:

@@ -195,7 +195,7 @@ def light_field() -> str:
     rows.append(["9 views Cam036..Cam044", f"{bad9:.2f}", f"{mse9:.2f}", f"{t9:.1f}"])
     best = min(p[0] for p in pairs.values())
     return ("HCI 4D light field, antinous, centre row; BadPix(0.07) % and MSE×100 on the centre view (15 px border "
-            f"left out); labels −3.5..3.5 px per view step in 0.05\n\n"
+            "left out); labels −3.5..3.5 px per view step in 0.05\n\n"
             + table(["input", "BadPix(0.07)", "MSE×100", "seconds"], rows)
             + f"\n\n9 views vs Cam040/Cam041: {pairs[1][0] / bad9:.2f}× better; vs the best pair (≤ {best:.2f}): "
               f"{best / bad9:.2f}× (target ≥ 2×)")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import subprocess
+from pathlib import Path
 import resource
 import time
 from collections.abc import Callable
@@ -40,3 +42,15 @@ def table(headers: list[str], rows: list[list]) -> str:
 
 def dump(name: str, payload: dict) -> None:
     print(f"<!-- {name}: {json.dumps(payload)} -->")
+
+
+ICI = str(Path(__file__).resolve().parents[1] / ".venv" / "bin" / "ici")
+
+
+def run_ici(*args) -> dict | None:
+    """Run the ``ici`` command of the project's venv with ``--json``; its summary, or RuntimeError with stderr."""
+    result = subprocess.run([ICI, "--json", *map(str, args)], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr)
+    lines = result.stdout.strip().splitlines()
+    return json.loads(lines[-1]) if lines else None

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ici_cli.cameras import MultiLineScanCamera, stage_basis
+from ici_cli.cameras import MultiLineScanCamera, stage_frame
 from ici_cli.rectify.linescan import LineScanRectification
 
 
@@ -64,19 +64,11 @@ class HeightMap:
                 "axes": "row = along the transport (b), column = across (a); value = height above the stage"}
 
 
-def stage_origin(camera: MultiLineScanCamera) -> np.ndarray:
-    """The stage point on the optical axis (camera frame, mm): the origin of stage coordinates."""
-    plane = camera.stage_plane
-    axis = np.array([0.0, 0.0, 1.0])
-    return axis * plane.distance_mm / (plane.normal @ axis)
-
-
 def height_map(points: np.ndarray, heights: np.ndarray, camera: MultiLineScanCamera, *,
                spacing_mm: float | None = None) -> HeightMap:
     """Average the points' heights into square cells of ``spacing_mm`` (default: the step per trigger)."""
     spacing = float(spacing_mm or camera.step_mm)
-    basis = stage_basis(camera.transport_direction, camera.stage_plane)
-    origin = stage_origin(camera)
+    basis, origin = stage_frame(camera)
     flat = points.reshape(-1, 3)
     values = heights.reshape(-1)
     ok = np.all(np.isfinite(flat), axis=1) & np.isfinite(values)

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from ici_cli.calibrate.boards import CharucoBoard, Chessboard
 from ici_cli.cli.main import cli
-from ici_cli.io.calibration import calibration_to_dict, read_calibration
+from ici_cli.io.calibration import read_calibration
 from ici_cli.io.images import read_image, write_image
 from tests.conftest import shared_dataset
 
@@ -144,7 +144,7 @@ def test_simulated_line_scan_intrinsics_step_and_rectification(tmp_path_factory,
     from ici_cli.rectify.linescan import plan, rectified_position
     from ici_cli.rig import Pose
     from ici_cli.simulate.boards import Checkerboard
-    from ici_cli.simulate.ici import _stage_frame
+    from ici_cli.cameras import stage_frame
 
     sample, ours, _ = _line_scan_case(tmp_path_factory, skew, t3)
     true = sample.calibration.line_scan_cameras["ici"]
@@ -157,8 +157,7 @@ def test_simulated_line_scan_intrinsics_step_and_rectification(tmp_path_factory,
     assert abs(ours.step_mm / true.step_mm - 1) < 0.001  # step within 0.1 %
     # after rectification with the estimated calibration, a stage point has one u' and one trigger in
     # every view: push true stage points through the true model, then through our rectification
-    p = sample.documents["ground_truth/objects.json"]["parameters"]
-    basis, origin = _stage_frame(true, p["distance_mm"])
+    basis, origin = stage_frame(true)
     rng = np.random.default_rng(0)
     points = origin + np.stack([rng.uniform(-3, 3, 200), rng.uniform(-30, 10, 200), np.zeros(200)], 1) @ basis
     triggers, columns = true.track(points)

@@ -10,7 +10,6 @@ from click.testing import CliRunner
 
 from ici_cli.cli.main import cli
 from ici_cli.io.calibration import write_calibration
-from ici_cli.io.images import write_tiff
 from ici_cli.io.maps import read_map, write_map
 from ici_cli.pointcloud import read_point_cloud
 

@@ -92,13 +92,13 @@ def test_ici_rendered_track_follows_the_camera_model(small_ici):
 
 def test_ici_height_map_gt_matches_rendered_heights(small_ici):
     from ici_cli.simulate import simulate
-    from ici_cli.simulate.ici import _stage_frame
+    from ici_cli.cameras import stage_frame
 
     p, cam, hits, _ = small_ici
     sample = simulate("ici", width=64, rows=5, intrinsics_boards=0, transport_positions=(), skew_deg=4.0, t3=0.04)
     heights = sample.maps["ground_truth/height_map.tif"]
     grid = sample.documents["ground_truth/objects.json"]["height_map_grid"]
-    basis, origin = _stage_frame(cam, p.distance_mm)
+    basis, origin = stage_frame(cam)
     points = hits[2].points[hits[2].hit].astype(np.float64)
     ab = (points - origin) @ basis[:2].T
     rendered = cam.stage_plane.height_mm(points)

@@ -10,7 +10,7 @@ from ici_cli.cameras.pinhole import (
     undistort_normalized,
     unproject,
 )
-from ici_cli.cameras.linescan import MultiLineScanCamera, Plane, stage_basis
+from ici_cli.cameras.linescan import MultiLineScanCamera, Plane, stage_basis, stage_frame
 
 __all__ = [
     "PinholeCamera",
@@ -19,6 +19,7 @@ __all__ = [
     "distort_normalized",
     "project",
     "stage_basis",
+    "stage_frame",
     "undistort_normalized",
     "unproject",
 ]

@@ -59,6 +59,15 @@ def stage_basis(transport_direction: np.ndarray, plane: Plane) -> np.ndarray:
     return np.stack([across, along, up])
 
 
+def stage_frame(camera: MultiLineScanCamera) -> tuple[np.ndarray, np.ndarray]:
+    """Stage basis rows (across, along, up) and origin: the stage point on the optical axis (camera frame, mm)."""
+    plane = camera.stage_plane
+    if plane is None:
+        raise ValueError("the camera has no stage plane")
+    axis = np.array([0.0, 0.0, 1.0])
+    return stage_basis(camera.transport_direction, plane), axis * plane.distance_mm / (plane.normal @ axis)
+
+
 @dataclass(frozen=True, eq=False)
 class MultiLineScanCamera:
     """An area camera read out as a few sensor rows, plus its transport.

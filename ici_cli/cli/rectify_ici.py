@@ -7,8 +7,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import click
-
 from ici_cli.cli.common import emit, run_into_folder
 
 

@@ -133,7 +133,7 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
 
 @register_cost("census")
 def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None):
-    return census_volume(_grey(reference), _grey(other), shifts, window=window, out=out, cache=cache)
+    return census_volume(grey(reference), grey(other), shifts, window=window, out=out, cache=cache)
 
 
 @register_cost("ad_census")
@@ -149,7 +149,7 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     """
     import cv2
 
-    grey_ref, grey_other = _grey(reference), _grey(other)
+    grey_ref, grey_other = grey(reference), grey(other)
     h, w = grey_ref.shape
     bits = window[0] * window[1] - 1
     half = COST_MAX / 2
@@ -200,7 +200,8 @@ def _to_uint8(image: np.ndarray) -> np.ndarray:
     return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
+def grey(image: np.ndarray) -> np.ndarray:
+    """Float32 grey values (H, W): luma for RGB, the image itself otherwise."""
     image = np.asarray(image, np.float32)
     if image.ndim == 3:
         return image @ np.array([0.299, 0.587, 0.114], np.float32)

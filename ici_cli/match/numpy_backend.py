@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from ici_cli.match import MatchParameters, MatchResult, register_backend
-from ici_cli.match.costs import COST_MAX, COSTS
+from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
     fill_holes,
     left_right_consistent,
@@ -25,11 +25,6 @@ from ici_cli.match.sgm import SgmPenalties, aggregate
 
 #: bytes per volume cell while matching: costs (1) + sum (2) + column sums (2), see sgm.aggregate
 BYTES_PER_CELL = 5
-
-
-def grey(image: np.ndarray) -> np.ndarray:
-    image = np.asarray(image, np.float32)
-    return image @ np.array([0.299, 0.587, 0.114], np.float32) if image.ndim == 3 else image
 
 
 def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameters, *,
@@ -68,9 +63,9 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
         extra = {}
         if not params.subpixel_census and params.cost == "ad_census":
             # census from the nearest whole shift of the image as recorded: one census per view, not per group
-            from ici_cli.match.costs import _grey, census_transform
+            from ici_cli.match.costs import census_transform
 
-            extra["census_other"] = census_transform(_grey(other), window)
+            extra["census_other"] = census_transform(grey(other), window)
 
         def fill(item):
             fraction, group = item

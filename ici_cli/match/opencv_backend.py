@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from ici_cli.match import MatchParameters, MatchResult, register_backend
-from ici_cli.match.costs import COST_MAX, census_transform
+from ici_cli.match.costs import census_transform, grey
 from ici_cli.match.refine import fill_holes, median_filter
 
 MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY",
@@ -47,8 +47,6 @@ def decode_sgbm(raw: np.ndarray, min_disparity: int, max_disparity: float) -> tu
 
 def census_score(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, window=(9, 7)) -> np.ndarray:
     """Our census cost (0..1) of each reference pixel at the given (rounded) disparity; 1 where invalid."""
-    from ici_cli.match.numpy_backend import grey
-
     ref_bits = census_transform(grey(reference), window)
     other_bits = census_transform(grey(other), window)
     h, w = disparity.shape

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ici_cli.cameras import MultiLineScanCamera, PinholeCamera, Plane, stage_basis
+from ici_cli.cameras import MultiLineScanCamera, PinholeCamera, Plane, stage_frame
 from ici_cli.io.capture import LineScanCapture
 from ici_cli.rig import Calibration, Pose
 from ici_cli.simulate import Sample, register
@@ -77,14 +77,6 @@ def line_scan_camera(p: IciParameters) -> MultiLineScanCamera:
     return MultiLineScanCamera(camera, rows, t, p.step_mm, offset, p.width, plane)
 
 
-def _stage_frame(cam: MultiLineScanCamera, distance_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Stage basis rows (across, along, up) and origin (camera frame, trigger 0)."""
-    basis = stage_basis(cam.transport_direction, cam.stage_plane)
-    axis = np.array([0.0, 0.0, 1.0])
-    origin = axis * cam.stage_plane.distance_mm / (cam.stage_plane.normal @ axis)
-    return basis, origin
-
-
 def _row_footprints(cam: MultiLineScanCamera, basis, origin) -> np.ndarray:
     """Along-stage coordinate b (mm) seen by the middle column of each row at trigger 0."""
     b = []
@@ -97,7 +89,7 @@ def _row_footprints(cam: MultiLineScanCamera, basis, origin) -> np.ndarray:
 
 def build_scene(p: IciParameters, cam: MultiLineScanCamera) -> tuple[Scene, dict, float, int]:
     """Stage, staircase and coins placed to pass under every row; returns scene, objects, b range, T."""
-    basis, origin = _stage_frame(cam, p.distance_mm)
+    basis, origin = stage_frame(cam)
     footprints = _row_footprints(cam, basis, origin)
     margin = 4.0
     coin_length = 2 * max(d for d, _ in COINS.values()) / 2 + 1.0
@@ -205,7 +197,7 @@ def simulate_ici(p: IciParameters) -> Sample:
                              look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32)
     sample.images.update(render_board_views(board, intrinsics, {"sensor": cam.camera}, sensor_pose, rng,
                                             noise=p.noise, seed=p.seed + 11, folder="calibration_images/intrinsics"))
-    basis, origin = _stage_frame(cam, p.distance_mm)
+    basis, origin = stage_frame(cam)
     w, h = board.size_mm
     m = board.square_mm
     # the board lies on the stage (its face at h = 0), long side across, centred 20 mm upstream

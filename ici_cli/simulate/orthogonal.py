@@ -87,7 +87,7 @@ def simulate_orthogonal(p: OrthogonalParameters) -> Sample:
     # texture features stay ~2 px wide whatever the resolution (default: 500 px focal length)
     scene, horizontal, vertical = orthogonal_scene(p.seed, max(1.0, 500.0 / p.focal_px))
     sample = Sample("orthogonal", calibration)
-    depths, hits = {}, {}
+    depths = {}
     for name in cameras:
         radiance, depth = render_pinhole(scene, camera, poses[name], samples=p.samples)
         sample.images[f"{name}.png"] = to_uint8(radiance, rng, noise=p.noise)
