@@ -96,6 +96,15 @@ class Rig:
         p = self.pairs[pair]
         return float(np.linalg.norm(self.poses[p.reference].centre - self.poses[p.other].centre))
 
+    def epipolar(self, pair: str) -> str:
+        """``"horizontal"`` or ``"vertical"``: the direction of the pair's baseline in the reference image
+        (the larger of its x and y components in the reference camera frame; y points down)."""
+        p = self.pairs[pair]
+        if p.rectification is not None and p.rectification.transposed:
+            return "vertical"
+        baseline = self.poses[p.other].centre - self.poses[p.reference].centre
+        return "vertical" if abs(baseline[1]) > abs(baseline[0]) else "horizontal"
+
 
 @dataclass(frozen=True, eq=False)
 class Calibration:
@@ -106,3 +115,15 @@ class Calibration:
     line_scan_cameras: dict[str, MultiLineScanCamera] = field(default_factory=dict)
     #: free-form provenance (how it was made, residuals); written back unchanged
     info: dict = field(default_factory=dict)
+
+    def disparity_per_inverse_depth(self, rig: str, pair: str) -> float:
+        """f·B (px·mm) of a named pair: its disparity is f·B / Z. The focal length is the rectified one
+        where the pair is rectified, else the reference camera's along the baseline (fx or fy)."""
+        r = self.rigs[rig]
+        p = r.pairs[pair]
+        if p.rectification is not None:
+            focal = float(p.rectification.P1[0, 0])
+        else:
+            K = self.cameras[p.reference].K
+            focal = float(K[1, 1] if r.epipolar(pair) == "vertical" else K[0, 0])
+        return focal * r.baseline_mm(pair)

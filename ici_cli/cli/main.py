@@ -21,6 +21,7 @@ COMMANDS = {
     "calibrate": ("ici_cli.cli.calibrate:calibrate", "Calibrate rigs and the line-scan transport; import/export."),
     "rectify": ("ici_cli.cli.rectify:rectify", "Rectify pairs and line-scan stacks with a calibration."),
     "match": ("ici_cli.cli.match:match", "Disparity of a rectified pair or of several views (SGM)."),
+    "fuse": ("ici_cli.cli.fuse:fuse", "Fuse the disparities of pairs with perpendicular baselines (seed 001)."),
     "evaluate": ("ici_cli.cli.evaluate:evaluate", "Score a disparity map against ground truth."),
     "export-pointcloud": ("ici_cli.cli.export:export_pointcloud", "Point clouds and depth/height maps from disparity."),
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
