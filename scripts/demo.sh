@@ -36,6 +36,13 @@ for pair in horizontal vertical; do
     --mask "$S/orthogonal/ground_truth/nonocc_$pair.png" --threshold 1 | tail -n 1 | sed "s/^/   $pair: /"
 done
 
+"$ICI" fuse "$O/orthogonal_horizontal" "$O/orthogonal_vertical" --calib "$S/orthogonal/calibration.json" \
+  -o "$O/orthogonal_fused" --overwrite
+for mask in horizontal vertical; do
+  "$ICI" evaluate "$O/orthogonal_fused/disparity.tif" "$S/orthogonal/ground_truth/disparity_horizontal.tif" \
+    --mask "$S/orthogonal/ground_truth/${mask}_structures.png" --threshold 1 | tail -n 1 | sed "s/^/   fused on the $mask structures: /"
+done
+
 echo "== ICI: calibrate the line-scan camera and its transport, rectify, match the 9 views, export heights"
 "$ICI" calibrate ici --intrinsics "$S/ici/calibration_images/intrinsics/*.png" \
   --transport "$S/ici/calibration_images/transport/positions.json" --square-mm 8 --capture "$S/ici/capture.tif" \

@@ -93,3 +93,25 @@ def test_errors(tmp_path, rectified_rig):
     result = run("export-pointcloud", match, "--calib", calib, "-o", tmp_path / "o3")
     assert result.exit_code == 1 and "no valid point" in result.output
     assert not any((tmp_path / n).exists() for n in ("o1", "o2", "o3"))
+
+
+def test_points_in_a_rig_frame(tmp_path, rectified_rig):
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.rig import Calibration, Pose, Rig
+
+    calib, f = rectified_rig
+    c = read_calibration(calib)
+    rig = c.rigs["rig"]
+    # a ground frame 1000 mm in front of the camera: X_reference = R·X_ground + t
+    ground = Pose(np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), [0, 0, 1000.0])
+    write_calibration(tmp_path / "g.json", Calibration(c.cameras, {"rig": Rig(rig.reference, rig.poses, rig.pairs,
+                                                                                {"ground": ground})}, {}, {}))
+    disparity = np.full((240, 320), f * 80.0 / 1000.0, np.float32)  # a wall 1000 mm away
+    match = _match_dir(tmp_path / "m", disparity)
+    assert run("export-pointcloud", match, "--calib", tmp_path / "g.json", "--frame", "ground", "--format", "pcd",
+               "-o", tmp_path / "out").exit_code == 0
+    points = read_point_cloud(tmp_path / "out" / "points.pcd")
+    assert np.allclose(points[:, 1], 0.0, atol=1e-6)  # the wall is the ground frame's y = 0 plane
+    assert np.allclose(read_map(tmp_path / "out" / "depth.tif"), 1000.0, rtol=1e-6)  # depth stays camera Z
+    result = run("export-pointcloud", match, "--calib", tmp_path / "g.json", "--frame", "sky", "-o", tmp_path / "o2")
+    assert result.exit_code == 2 and "no frame 'sky'" in result.output and not (tmp_path / "o2").exists()

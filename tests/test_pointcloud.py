@@ -76,3 +76,35 @@ def test_empty_cloud_and_bad_file(tmp_path):
     (tmp_path / "bad.ply").write_text("not a ply")
     with pytest.raises(ValueError, match="no points"):
         read_point_cloud(tmp_path / "bad.ply")
+
+
+def test_matched_points_are_within_half_a_percent_of_the_rendered_depth():
+    # issue 6: points within 0.5 % of the GT depth where the disparity is right; the sample's ideal rectified
+    # pair, matched as `make demo` does; GT depth = f·B/d_GT from the ray-cast depth (ground_truth/scene.json)
+    import cv2
+    import json
+
+    from conftest import REPO
+
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+    from ici_cli.match import MatchParameters, match_pair
+    from ici_cli.rig import Rectification
+
+    g = REPO / "sample_data" / "stereo" / "ground_truth"
+    left, right = read_image(g / "rectified" / "left.png"), read_image(g / "rectified" / "right.png")
+    truth = read_map(g / "rectified" / "disparity.tif")
+    nonocc = read_image(g / "rectified" / "nonocc.png", grayscale=True) > 0
+    scene = json.loads((g / "scene.json").read_text())["rectified"]
+    K, B = np.array(scene["K"]), scene["baseline_mm"]
+    size = (left.shape[1], left.shape[0])
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K, np.zeros(5), K, np.zeros(5), size, np.eye(3),
+                                                np.array([[-B], [0.0], [0.0]]), flags=cv2.CALIB_ZERO_DISPARITY,
+                                                alpha=0)
+    disparity = match_pair(left, right, MatchParameters(min_disparity=16, max_disparity=71)).disparity
+    points = pinhole_points(disparity, Rectification(R1, R2, P1, P2, Q, size))
+    relative = np.abs(points[..., 2] / (K[0, 0] * B / truth) - 1)
+    right_disparity = nonocc & (np.abs(disparity - truth) <= 0.5)
+    assert right_disparity.mean() > 0.9
+    assert np.median(relative[right_disparity]) < 0.005
+    assert np.mean(relative[right_disparity] < 0.005) > 0.85  # measured 0.90 (docs/benchmarks.md)

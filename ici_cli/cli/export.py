@@ -1,7 +1,8 @@
 """``ici export-pointcloud MATCH_DIR --calib calib.json -o OUTDIR``: points from a match output.
 
 Pinhole pairs (a calibration written by ``ici rectify``, with the pair's Q): OUTDIR/points.ply (binary, or
-``--ascii``; ``.pcd`` with ``--format pcd``) in the reference camera frame, mm, coloured from
+``--ascii``; ``.pcd`` with ``--format pcd``) in the reference camera frame (or a rig frame, ``--frame``), mm,
+coloured from
 ``--image`` (the rectified reference as matched), and depth.tif (Z, mm) in the reference's orientation.
 Line-scan stacks (a calibration with a line-scan camera, the match of ``rectified.tif --vertical``):
 points at trigger 0 in the camera frame, height_map.tif on a regular stage grid (mm per cell in its
@@ -22,6 +23,8 @@ from ici_cli.cli.common import ListOf, emit, overwrite_option, run_into_folder
 @click.option("--calib", "calib_path", required=True, type=click.Path(dir_okay=False), help="Calibration file.")
 @click.option("--pair", default=None, help="Pinhole: the rectified pair (default: the rig's only pair).")
 @click.option("--rig", "rig_name", default=None, help="Pinhole: the rig (default: the only one).")
+@click.option("--frame", default=None,
+              help="Pinhole: give the points in this frame of the rig (e.g. ground) instead of the reference camera's.")
 @click.option("--image", type=click.Path(dir_okay=False), default=None,
               help="Pinhole: the rectified reference image the match used (colours).")
 @click.option("--stack", type=click.Path(dir_okay=False), default=None,
@@ -37,7 +40,7 @@ from ici_cli.cli.common import ListOf, emit, overwrite_option, run_into_folder
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @overwrite_option
 @click.pass_context
-def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, fmt, ascii_, min_confidence, voxel_mm,
+def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, stack, fmt, ascii_, min_confidence, voxel_mm,
                       outliers, spacing_mm, outdir, overwrite):
     """Turn a disparity map (an ``ici match`` output folder) into a point cloud and a depth or height map."""
     import numpy as np
@@ -116,6 +119,13 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, 
                                      f"{pair_name!r} was rectified at {rect.image_size[0]}x{rect.image_size[1]}"
                                      + (" (transposed)" if rect.transposed else ""), path=match)
                 points = pinhole_points(np.where(keep, disparity, np.nan), rect)
+                depth = points[..., 2].copy()
+                if frame is not None:
+                    if frame not in rig.frames:
+                        raise InputError(f"rig {name!r} has no frame {frame!r} (it has "
+                                         f"{', '.join(rig.frames) or 'none'})", path=calib_path)
+                    # rig frames map frame coordinates into the reference camera's: invert for points
+                    points = rig.frames[frame].inverse().apply(points.reshape(-1, 3)).reshape(points.shape)
                 colours = None
                 if image:
                     picture = read_image(image)
@@ -125,7 +135,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, 
                                          f"{points.shape[1]}x{points.shape[0]}", path=image)
                     rgb = picture if picture.ndim == 3 else np.repeat(picture[..., None], 3, axis=2)
                     colours = rgb.astype(np.float64) / (65535.0 if rgb.dtype == np.uint16 else 255.0)
-                write_map(out.path("depth.tif"), points[..., 2].astype(np.float32),
+                write_map(out.path("depth.tif"), depth.astype(np.float32),
                           metadata={"units": "mm", "frame": "reference camera", "invalid": "NaN"})
         with manifest.stage("write"):
             try:
@@ -137,11 +147,12 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, image, stack, 
                 raise ProcessingError(str(exc)) from exc
         finite = points[np.all(np.isfinite(points), axis=-1)]
         results.update({"points": count, "mode": "line-scan" if line_scan else "pinhole",
+                        "frame": "camera at trigger 0" if line_scan else (frame or "reference camera"),
                         "bounds_mm": [finite.min(axis=0).round(3).tolist(), finite.max(axis=0).round(3).tolist()]})
         return results
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
-                              parameters={"pair": pair, "rig": rig_name, "format": fmt, "ascii": ascii_,
+                              parameters={"pair": pair, "rig": rig_name, "frame": frame, "format": fmt, "ascii": ascii_,
                                           "min_confidence": min_confidence, "voxel_mm": voxel_mm,
                                           "outliers": outliers, "spacing_mm": spacing_mm}, inputs=inputs, work=work)
     res = summary["results"]
