@@ -25,6 +25,7 @@ COMMANDS = {
     "evaluate": ("ici_cli.cli.evaluate:evaluate", "Score a disparity map against ground truth."),
     "export-pointcloud": ("ici_cli.cli.export:export_pointcloud", "Point clouds and depth/height maps from disparity."),
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
+    "vacancy": ("ici_cli.cli.vacancy:vacancy", "Which parking spaces are free, from 3-D points per space (seed 002)."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
 }
 

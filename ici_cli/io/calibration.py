@@ -213,23 +213,9 @@ def calibration_from_dict(data: Any, *, path: Path | str = "calibration") -> Cal
 
 def read_calibration(path: Path | str) -> Calibration:
     """Read and validate a calibration file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise InputError("no such calibration file", path=path) from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read calibration file ({exc})", path=path) from exc
-    try:
-        # NaN and Infinity are not JSON; refuse them instead of letting Python's parser accept them
-        data = json.loads(text, parse_constant=lambda name: _reject_constant(path, name))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})", path=path) from exc
-    return calibration_from_dict(data, path=path)
+    from ici_cli.io.documents import read_json
 
-
-def _reject_constant(path: Path, name: str) -> None:
-    raise InputError(f"contains {name}, which is neither valid JSON nor a valid calibration value", path=path)
+    return calibration_from_dict(read_json(path, "calibration"), path=Path(path))
 
 
 def _list(array: np.ndarray) -> list:
