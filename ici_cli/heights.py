@@ -61,7 +61,7 @@ class HeightMap:
     def metadata(self) -> dict:
         return {"units": "mm", "a0_mm": self.a0_mm, "b0_mm": self.b0_mm, "spacing_mm": self.spacing_mm,
                 "origin_mm": self.origin.tolist(), "basis_rows_across_along_up": self.basis.tolist(),
-                "axes": "row = along the transport (b), column = across (a); value = height above the stage"}
+                "grid_axes": "row = along the transport (b), column = across (a); value = height above the stage"}
 
 
 def height_map(points: np.ndarray, heights: np.ndarray, camera: MultiLineScanCamera, *,

@@ -53,8 +53,15 @@ echo "== ICI: calibrate the line-scan camera and its transport, rectify, match t
   --disparity-step 0.02 --p1 8 -o "$O/ici_match" --overwrite
 "$ICI" export-pointcloud "$O/ici_match" --calib "$O/ici_calibration.json" --stack "$O/ici_rectified/rectified.tif" \
   -o "$O/ici_points" --overwrite
+echo "   heights above the calibrated stage plane (true: steps 0.5 … 2.5 mm, coins 10 c 1.93 mm, 2 c 1.67 mm):"
+"$ICI" measure "$O/ici_points/height_map.tif" --roi-mm step_0.5=-17,-85.5,17,-81.5 --roi-mm step_1.0=-17,-91.5,17,-87.5 \
+  --roi-mm step_1.5=-17,-97.5,17,-93.5 --roi-mm step_2.0=-17,-103.5,17,-99.5 --roi-mm step_2.5=-17,-109.5,17,-105.5 \
+  --roi-mm coin_10c=-16,-69,-5.5,-59 --roi-mm coin_2c=5.5,-69,15.7,-59
 
-echo "== parking: the matcher on the lot's rectified pair"
+echo "== parking: which spaces are free (dense: rectify, match, points per space prism)"
+"$ICI" vacancy --spaces "$S/parking/spaces.json" --pair "$S/parking/left.png" "$S/parking/right.png" \
+  --calib "$S/parking/calibration.json" -o "$O/parking_vacancy" --overwrite
+echo "   the matcher on the lot's rectified pair:"
 "$ICI" match "$S/parking/ground_truth/rectified/left.png" "$S/parking/ground_truth/rectified/right.png" \
   --min-disparity 40 --max-disparity 135 -o "$O/parking_match" --overwrite
 "$ICI" evaluate "$O/parking_match/disparity.tif" "$S/parking/ground_truth/rectified/disparity.tif" \

@@ -69,3 +69,19 @@ def test_measure_bad_roi_syntax(tmp_path):
     write_map(tmp_path / "h.tif", _staircase().astype(np.float32))
     result = CliRunner().invoke(cli, ["measure", str(tmp_path / "h.tif"), "--roi", "a=1,2,3"])
     assert result.exit_code == 2 and "NAME=x0,y0,x1,y1" in result.output
+
+
+def test_regions_in_stage_mm(tmp_path):
+    # a 0.1 mm grid starting at a = −5 mm, b = 20 mm; a 0.5 mm block at a ∈ [−4, −2], b ∈ [21, 22]
+    heights = np.zeros((100, 100), np.float32)
+    heights[10:20, 10:30] = 0.5
+    write_map(tmp_path / "h.tif", heights, metadata={"units": "mm", "a0_mm": -5.0, "b0_mm": 20.0, "spacing_mm": 0.1})
+    result = CliRunner().invoke(cli, ["--json", "measure", str(tmp_path / "h.tif"), "--roi-mm", "block=-4,21,-2,22",
+                                      "--roi", "stage=50,50,90,90", "--reference", "stage"])
+    assert result.exit_code == 0, result.output
+    regions = {r["name"]: r for r in json.loads(result.output)["regions"]}
+    assert regions["block"]["box_px"] == [10, 10, 30, 20] and regions["block"]["pixels"] == 200
+    assert regions["block"]["above_reference_um"] == pytest.approx(500.0, abs=1e-3)
+    write_map(tmp_path / "plain.tif", heights)
+    result = CliRunner().invoke(cli, ["measure", str(tmp_path / "plain.tif"), "--roi-mm", "block=-4,21,-2,22"])
+    assert result.exit_code == 2 and "has no stage grid" in result.output

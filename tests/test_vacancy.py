@@ -179,3 +179,41 @@ def test_spaces_of_the_sample_parse():
 
     frame, prisms = parse_spaces(json.loads((REPO / "sample_data" / "parking" / "spaces.json").read_text()))
     assert frame == "ground" and len(prisms) == 16 and np.allclose(prisms[0].up, [0, 0, 1])
+
+
+def test_uncalibrated_rig_with_known_lenses_is_within_five_percent():
+    # issue 7: median relative 3-D error ≤ 5 % with five well-spread GT points; GT = the ray-cast depth of the
+    # sample's scene (rebuilt from its seed) at the matched left pixels
+    from conftest import REPO
+
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.images import read_image
+    from ici_cli.io.spaces import read_control_points
+    from ici_cli.simulate.parking import ParkingParameters, lot_layout, parking_scene
+    from ici_cli.simulate.render import render_pinhole
+    from ici_cli.vacancy import reconstruct
+
+    S = REPO / "sample_data" / "parking"
+    calibration = read_calibration(S / "calibration.json")
+    left_cam, right_cam = calibration.cameras["left"], calibration.cameras["right"]
+    ground = calibration.rigs["parking"].frames["ground"]
+    p = ParkingParameters()
+    scene, _, _ = parking_scene(p, lot_layout(p), np.random.default_rng(p.seed))
+    _, depth = render_pinhole(scene, left_cam, ground, samples=1, with_depth=True)
+    matches = reconstruct.harris_matches(read_image(S / "left.png"), read_image(S / "right.png"))
+    pixel = np.round(matches.left).astype(int)
+    z = depth[pixel[:, 1], pixel[:, 0]]
+    rays = left_cam.unproject(matches.left)
+    truth = ground.inverse().apply(rays / rays[:, 2:3] * z[:, None])
+    camera = ground.inverse().apply(np.zeros((1, 3)))[0]
+    u = reconstruct.undistorted_pixels
+    lens = reconstruct.SparseMatches(u(left_cam, matches.left), u(right_cam, matches.right), None)
+    lens.F = reconstruct.fundamental_matrix(lens.left, lens.right)
+    pl, pr, xyz = read_control_points(S / "ground_truth" / "control_points.json", "left", "right")
+    points, _ = reconstruct.uncalibrated_points(lens, u(left_cam, pl), u(right_cam, pr), xyz)
+    ok = np.isfinite(z)
+    error = np.linalg.norm(points - truth, axis=1)[ok] / np.linalg.norm(truth - camera, axis=1)[ok]
+    assert np.median(error) < 0.05
+    calibrated = ground.inverse().apply(reconstruct.calibrated_points(matches, left_cam, right_cam,
+                                                                      calibration.rigs["parking"].poses["right"]))
+    assert np.median(np.linalg.norm(calibrated - truth, axis=1)[ok] / np.linalg.norm(truth - camera, axis=1)[ok]) < 0.01

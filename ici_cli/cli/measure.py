@@ -16,13 +16,35 @@ def _roi(spec: str) -> tuple[str, tuple[int, int, int, int]]:
     return match.group(1), tuple(int(match.group(i)) for i in range(2, 6))
 
 
+def _roi_mm(spec: str, grid: dict, path) -> tuple[str, tuple[int, int, int, int]]:
+    """A region in stage mm (a across, b along the transport) → the cells it covers entirely."""
+    import math
+
+    from ici_cli.errors import InputError
+
+    number = r"(-?\d+(?:\.\d*)?)"
+    match = re.fullmatch(rf"([\w.-]+)={number},{number},{number},{number}", spec.strip())
+    if not match:
+        raise click.BadParameter(f"{spec!r}: expected NAME=a0,b0,a1,b1 (stage mm)", param_hint="--roi-mm")
+    if not all(k in grid for k in ("a0_mm", "b0_mm", "spacing_mm")):
+        raise InputError("has no stage grid in its metadata (a0_mm, b0_mm, spacing_mm): use --roi in px", path=path)
+    a0, b0, a1, b1 = (float(match.group(i)) for i in range(2, 6))
+    s = float(grid["spacing_mm"])
+    box = (math.ceil((a0 - grid["a0_mm"]) / s), math.ceil((b0 - grid["b0_mm"]) / s),
+           math.floor((a1 - grid["a0_mm"]) / s), math.floor((b1 - grid["b0_mm"]) / s))
+    return match.group(1), tuple(max(0, v) for v in box)
+
+
 @click.command()
 @click.argument("heightmap", type=click.Path(dir_okay=False))
-@click.option("--roi", "rois", multiple=True, required=True,
+@click.option("--roi", "rois", multiple=True,
               help="NAME=x0,y0,x1,y1: a region in px of the height map (x1, y1 exclusive); repeat.")
+@click.option("--roi-mm", "rois_mm", multiple=True,
+              help="NAME=a0,b0,a1,b1: a region in stage mm (a across, b along the transport), for height maps "
+                   "written by `ici export-pointcloud`; repeat.")
 @click.option("--reference", default=None, help="Region whose robust plane the others are measured from.")
 @click.pass_context
-def measure(ctx, heightmap, rois, reference):
+def measure(ctx, heightmap, rois, rois_mm, reference):
     """Mean height, robust plane, flatness and the height above a reference region, per region, in µm.
 
     HEIGHTMAP is a float TIFF (or PFM) of heights in mm, NaN where unknown. The plane is a least-squares
@@ -33,8 +55,13 @@ def measure(ctx, heightmap, rois, reference):
     from ici_cli.io.maps import read_map
     from ici_cli.measure import measure as run_measure
 
-    regions = dict(_roi(spec) for spec in rois)
-    if len(regions) != len(rois):
+    from ici_cli.io.maps import read_map_metadata
+
+    if not rois and not rois_mm:
+        raise click.UsageError("give at least one --roi or --roi-mm")
+    grid = read_map_metadata(heightmap) if rois_mm else {}
+    regions = dict([_roi(spec) for spec in rois] + [_roi_mm(spec, grid, heightmap) for spec in rois_mm])
+    if len(regions) != len(rois) + len(rois_mm):
         raise click.BadParameter("a region name is given twice", param_hint="--roi")
     heights = read_map(heightmap)
     try:

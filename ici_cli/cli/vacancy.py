@@ -77,7 +77,7 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
         raise click.UsageError("give --spaces and -o (and --cloud, or --pair with --calib)")
     if (cloud is None) == (pair_images is None):
         raise click.UsageError("give either --cloud CLOUD or --pair LEFT RIGHT")
-    if pair_images and not calib_path and reconstruction != "sparse-uncalibrated":
+    if pair_images and not calib_path and reconstruction != "sparse-uncalibrated":  # (there: lenses only, optional)
         raise click.UsageError("--pair needs --calib (or --reconstruction sparse-uncalibrated)")
     if reconstruction == "sparse-uncalibrated" and not control_points:
         raise click.UsageError("--reconstruction sparse-uncalibrated needs --control-points")
@@ -195,6 +195,14 @@ def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, 
         pl, pr, xyz = read_control_points(control_points, *names)
         try:
             matches = reconstruct.harris_matches(left, right)
+            if calibration is not None and all(n in calibration.cameras for n in names):
+                # the lenses are known (each camera calibrated alone), the rig is not: remove the distortion,
+                # which the projective model cannot absorb, and use nothing else of the calibration
+                a, b = (calibration.cameras[n] for n in names)
+                u = reconstruct.undistorted_pixels
+                matches = reconstruct.SparseMatches(u(a, matches.left), u(b, matches.right), None)
+                matches.F = reconstruct.fundamental_matrix(matches.left, matches.right)
+                pl, pr = u(a, pl), u(b, pr)
             points, centre = reconstruct.uncalibrated_points(matches, pl, pr, xyz)
         except ValueError as exc:
             raise ProcessingError(f"{control_points}: {exc}") from exc

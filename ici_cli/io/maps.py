@@ -105,6 +105,24 @@ def read_map(path: Path | str, *, format: str | None = None, scale: float | None
     return array
 
 
+def read_map_metadata(path: Path | str) -> dict:
+    """The JSON metadata a float TIFF map carries (``write_map(metadata=...)``); {} where it has none."""
+    import tifffile
+
+    import json
+
+    try:
+        with tifffile.TiffFile(path) as tif:
+            description = tif.pages[0].description  # tifffile keeps write metadata as JSON here
+    except (OSError, ValueError, IndexError, tifffile.TiffFileError) as exc:
+        raise InputError(f"cannot read the TIFF metadata ({exc})", path=path) from exc
+    try:
+        data = json.loads(description)
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def write_map(path: Path | str, array: np.ndarray, *, metadata: dict | None = None,
               overwrite: bool = False) -> Path:
     """Write a float map: float32 TIFF (NaN kept, metadata inside) or PFM by suffix, atomically."""
@@ -163,5 +181,5 @@ def write_preview(path: Path | str, values: np.ndarray, *, overwrite: bool = Fal
 
 __all__ = [
     "MAP_FORMATS", "read_pfm", "write_pfm", "read_map", "write_map", "write_kitti_png", "colorize",
-    "write_preview",
+    "write_preview", "read_map_metadata",
 ]

@@ -108,13 +108,21 @@ def harris_matches(left: np.ndarray, right: np.ndarray, *, corners: int = 8000, 
     xl, xr = found[0][good], found[1][best_r[good]]
     if len(xl) < 8:
         raise ValueError(f"only {len(xl)} putative matches (need 8 for the fundamental matrix)")
-    # USAC_ACCURATE (graph-cut RANSAC with local optimisation) gave a steadier F than plain RANSAC on the
-    # simulated lots; the uncalibrated upgrade is sensitive to it
-    F, inliers = cv2.findFundamentalMat(xl, xr, cv2.USAC_ACCURATE, ransac_px, 0.9999)
+    F, keep = fundamental_matrix(xl, xr, ransac_px, inliers=True)
+    return SparseMatches(xl[keep], xr[keep], F)
+
+
+def fundamental_matrix(left: np.ndarray, right: np.ndarray, ransac_px: float = 0.5, *, inliers: bool = False):
+    """F (3, 3) with x_rightᵀ·F·x_left = 0 by USAC_ACCURATE (graph-cut RANSAC with local optimisation: a steadier
+    F than plain RANSAC on the simulated lots, and the uncalibrated upgrade is sensitive to it); with
+    ``inliers`` also the inlier mask."""
+    import cv2
+
+    F, mask = cv2.findFundamentalMat(np.ascontiguousarray(left, np.float64), np.ascontiguousarray(right, np.float64),
+                                     cv2.USAC_ACCURATE, ransac_px, 0.9999)
     if F is None or F.shape != (3, 3):
         raise ValueError("RANSAC found no fundamental matrix")
-    keep = inliers.ravel().astype(bool)
-    return SparseMatches(xl[keep], xr[keep], F)
+    return (F, mask.ravel().astype(bool)) if inliers else F
 
 
 def triangulate(P1: np.ndarray, P2: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -127,12 +135,22 @@ def triangulate(P1: np.ndarray, P2: np.ndarray, x1: np.ndarray, x2: np.ndarray) 
 
 def calibrated_points(matches: SparseMatches, reference: PinholeCamera, other: PinholeCamera, pose: Pose) -> np.ndarray:
     """Points (N, 3) mm in the left camera frame: undistorted pixels triangulated with K[I|0] and K'[R|t]."""
-    x1 = reference.unproject(matches.left)[:, :2]  # normalised image coordinates, distortion removed
-    x2 = other.unproject(matches.right)[:, :2]
+    def normalised(camera, pixels):  # ideal image coordinates x/z, y/z (distortion removed)
+        rays = camera.unproject(pixels)
+        return rays[:, :2] / rays[:, 2:3]
+
+    x1, x2 = normalised(reference, matches.left), normalised(other, matches.right)
     P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
     P2 = np.hstack([pose.R, pose.t.reshape(3, 1)])
     X = triangulate(P1, P2, x1, x2)
     return X[:, :3] / X[:, 3:4]
+
+
+def undistorted_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+    """Pixels (N, 2) with the lens distortion removed (same K): for the uncalibrated mode when each camera's
+    lens is known but the rig is not."""
+    rays = camera.unproject(pixels)
+    return rays[:, :2] / rays[:, 2:3] * camera.K[[0, 1], [0, 1]] + camera.K[:2, 2]
 
 
 def cameras_from_fundamental(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
