@@ -89,16 +89,26 @@ def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.
 
 
 def shift_columns(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
-    """``image`` sampled at x − shift (linear interpolation, edges replicated), and the mask of columns
-    whose sample lies inside the image."""
+    """``image`` sampled at x − shift and the mask of columns whose sample lies inside the image.
+
+    Cubic convolution (Keys, a = −0.5; edges replicated): linear interpolation blurs a half-pixel shift
+    with [½, ½] but leaves a whole one sharp, so matching costs would favour whole shifts of every view and
+    bias sub-pixel disparities (tens of µm per step on the ICI sample); the cubic kernel keeps the contrast.
+    """
     h, w = image.shape[:2]
     x = np.arange(w) - shift
     inside = (x >= 0) & (x <= w - 1)
-    x0 = np.clip(np.floor(x).astype(np.int64), 0, w - 1)
-    x1 = np.clip(x0 + 1, 0, w - 1)
-    frac = np.clip(x - np.floor(x), 0, 1).astype(np.float32)
-    frac = frac.reshape((1, w) + (1,) * (image.ndim - 2))
-    return image[:, x0] * (1 - frac) + image[:, x1] * frac, inside
+    base = np.floor(x)
+    t = (x - base).astype(np.float32)
+    # Keys weights for the samples at base − 1, base, base + 1, base + 2
+    weights = (((-0.5 * t + 1.0) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1.0,
+               ((-1.5 * t + 2.0) * t + 0.5) * t, (0.5 * t - 0.5) * t * t)
+    out = None
+    for offset, weight in zip((-1, 0, 1, 2), weights):
+        columns = np.clip(base.astype(np.int64) + offset, 0, w - 1)
+        term = image[:, columns] * weight.reshape((1, w) + (1,) * (image.ndim - 2))
+        out = term if out is None else out + term
+    return out, inside
 
 
 def _columns(shift: int, width: int):
