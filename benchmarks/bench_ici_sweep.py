@@ -23,6 +23,15 @@ from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 
 
+def match_range(rectified: Path, heights_mm=(-0.5, 3.0), label_um: float = 25.0) -> list:
+    """``ici match`` range options for a height range and a label size in µm of height, from the rectification's
+    height per unit disparity (docs/calibration.md: how a user picks them)."""
+    per_px = float(np.mean(json.loads((rectified / "rectified.json").read_text())["height_per_disparity_mm"]))
+    step = round(label_um / 1000 / per_px, 5)
+    return ["--min-disparity", round(heights_mm[0] / per_px, 4), "--max-disparity", round(heights_mm[1] / per_px, 4),
+            "--disparity-step", step]
+
+
 def run(work: Path, skew: float, rows: int) -> list:
     from ici_cli.heights import height_map, line_scan_points
     from ici_cli.io.calibration import read_calibration
@@ -40,13 +49,14 @@ def run(work: Path, skew: float, rows: int) -> list:
     out = []
     for label, flag in (("calibrated", []), ("uncalibrated", ["--uncalibrated"])):
         ici("rectify", folder / "capture.tif", "--calib", folder / "calib.json", *flag, "-o", folder / f"r_{label}")
-        ici("match", "--views", folder / f"r_{label}/rectified.tif", "--vertical", "--min-disparity", -0.4,
-            "--max-disparity", 1.4, "--disparity-step", 0.02, "--p1", 8, "-o", folder / f"m_{label}")
+        ici("match", "--views", folder / f"r_{label}/rectified.tif", "--vertical", *match_range(folder / f"r_{label}"),
+            "--p1", 8, "-o", folder / f"m_{label}")
         rect = plan(camera, calibrated=(label == "calibrated"))
         points, heights = line_scan_points(read_map(folder / f"m_{label}/disparity.tif").astype(np.float64), rect)
         grid = height_map(points, heights, rect.camera)
         boxes = regions(grid, {"steps": objects["steps"], "coins": []})
         stats = {s.name: s for s in measure(grid.heights, boxes)}
+        above = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
         first = objects["steps"][0]
         base = stats[f"step {first['height_mm']}"].median_um / 1000
         # each step's median height minus the first step's (no plane extrapolated over 24 mm), against the truth
@@ -62,7 +72,8 @@ def run(work: Path, skew: float, rows: int) -> list:
                                                "coins": []})["step s"]}
             near = {x.name: x for x in measure(grid.heights, c_boxes, "stage")}
             coins.append(100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1))
-        out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
+        out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(above))):.1f}",
+                    f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
                     f"{coins[0]:+.2f} %", f"{coins[1]:+.2f} %"])
     return out
 
@@ -72,8 +83,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for skew, rows in ((0.0, 9), (2.0, 9), (5.0, 9), (2.0, 5), (2.0, 13)):
             rows_out += run(Path(tmp), skew, rows)
-    print("ICI sweep (t3 = skew/100; step heights as differences of region medians to the first step, coins against the nearby stage)\n")
-    print(table(["skew", "rows", "rectification", "step RMS error µm", "10 c", "2 c"], rows_out))
+    print("ICI sweep (t3 = skew/100; disparity labels of 25 µm of height over −0.5..3.0 mm, from rectified.json; "
+          "step heights as region medians above the calibrated stage plane and as differences to the first step; "
+          "coins against the nearby stage)\n")
+    print(table(["skew", "rows", "rectification", "steps above the stage plane: RMS error µm",
+                 "step differences to the first step: RMS error µm", "10 c", "2 c"], rows_out))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ COMMANDS = {
     "export-pointcloud": ("ici_cli.cli.export:export_pointcloud", "Point clouds and depth/height maps from disparity."),
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
     "vacancy": ("ici_cli.cli.vacancy:vacancy", "Which parking spaces are free, from 3-D points per space (seed 002)."),
+    "run": ("ici_cli.cli.run:run", "Run a pipeline over capture folders into a workspace (batch, cron)."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
 }
 

@@ -80,7 +80,9 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
         fill(groups[0])
         from concurrent.futures import ThreadPoolExecutor
 
-        with ThreadPoolExecutor(max_workers=2) as pool:
+        from ici_cli.match.costs import cost_threads
+
+        with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
             list(pool.map(fill, groups[1:]))
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)

@@ -1,0 +1,131 @@
+"""``ici run PIPELINE.toml CAPTURES... -o WORKSPACE``: process every capture once, survive bad ones.
+
+CAPTURES are capture folders (or globs of them, e.g. ``/data/incoming/*``). Each capture gets
+WORKSPACE/<name>/ with one folder per step and a manifest; a capture whose inputs and pipeline hash the same
+as its manifest is skipped (``--force`` recomputes). A failing capture is recorded (failure.json, the JSON line)
+and the others go on; the exit code is 4 when some failed, 0 when none did. docs/operations.md.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from ici_cli.cli.common import settings
+
+
+@click.command(context_settings={"show_default": True})
+@click.argument("pipeline_path", metavar="PIPELINE.toml", type=click.Path(dir_okay=False))
+@click.argument("capture_specs", metavar="CAPTURES...", nargs=-1, required=True)
+@click.option("-o", "--output", "workspace", required=True, type=click.Path(file_okay=False), help="Workspace folder.")
+@click.option("--executor", type=click.Choice(["serial", "process", "dask"]), default="serial",
+              help="serial (this process), process (a pool of --workers processes), dask (Dask distributed).")
+@click.option("--workers", type=click.IntRange(1), default=2, help="Worker processes (process, local dask).")
+@click.option("--scheduler", default=None, help="dask: a scheduler address (tcp://host:8786) or scheduler file.")
+@click.option("--force", is_flag=True, help="Recompute captures that are up to date.")
+@click.option("--validate", "validate_only", is_flag=True, help="Check the pipeline and every capture, compute nothing.")
+@click.option("--wait", "wait_s", type=float, default=0.0,
+              help="Seconds to wait for the workspace when another run holds it (0 = exit at once with code 2).")
+@click.pass_context
+def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, wait_s):
+    """Run a pipeline (steps and their options, a TOML file) over capture folders into a workspace."""
+    import glob
+
+    from ici_cli.errors import InputError, NoInputMatched, PartialFailure
+    from ici_cli.run import find_capture, parse_pipeline, validate
+    from ici_cli.run.executors import EXECUTORS
+    from ici_cli.run.workspace import WorkspaceLock
+
+    pipeline = parse_pipeline(pipeline_path)
+    paths = []
+    for spec in capture_specs:
+        if any(ch in spec for ch in "*?["):
+            matched = sorted(glob.glob(spec))
+            if not matched:
+                raise NoInputMatched("pattern matched no capture", path=spec)
+            paths += [Path(p) for p in matched]
+        else:
+            paths.append(Path(spec))
+    if not paths:
+        raise NoInputMatched("no capture given")
+    captures = []
+    for path in paths:
+        if not path.exists():
+            raise InputError("no such capture folder", path=path)
+        captures.append(find_capture(path))
+    names = [c.name for c in captures]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise InputError(f"two captures share the name {repeated[0]!r} (one workspace folder each)")
+    if validate_only:
+        _emit_validation(ctx, pipeline, captures, validate(pipeline, captures))
+        return
+    calib = pipeline.tables["pipeline"].get("calib")
+    if calib:  # a bad calibration fails every capture: refuse the run instead (a bad capture fails alone)
+        from ici_cli.io.calibration import read_calibration
+
+        read_calibration(calib)
+
+    json_lines = settings(ctx).json
+    summary = {"done": 0, "skipped": 0, "failed": 0}
+    start = time.perf_counter()
+    with WorkspaceLock(Path(workspace), wait_s=wait_s):
+        tasks = [(pipeline, c, Path(workspace), force) for c in captures]
+        bar = _progress(ctx, len(tasks))
+        try:
+            for record in EXECUTORS[executor](tasks, workers=workers, scheduler=scheduler):
+                summary[record["status"]] += 1
+                bar.update(1)
+                if json_lines:
+                    click.echo(json.dumps(record))
+                elif record["status"] == "failed":
+                    bar.write(f"failed  {record['capture']}: {record['error']}", file=sys.stderr)
+                elif settings(ctx).verbosity > 0:
+                    bar.write(f"{record['status']:<7} {record['capture']} ({record['seconds']:.1f} s)",
+                              file=sys.stderr)
+        finally:
+            bar.close()
+    elapsed = time.perf_counter() - start
+    final = {"ok": summary["failed"] == 0, "summary": summary, "captures": len(captures), "executor": executor,
+             "workers": workers if executor != "serial" else 1, "seconds": round(elapsed, 2),
+             "captures_per_minute": round(60 * len(captures) / elapsed, 2) if elapsed > 0 else None,
+             "workspace": str(workspace)}
+    if json_lines:
+        click.echo(json.dumps({"final": True, **final}))
+    else:
+        click.echo(f"{len(captures)} captures: {summary['done']} done, {summary['skipped']} skipped, "
+                   f"{summary['failed']} failed in {elapsed:.1f} s ({executor}) → {workspace}")
+    if summary["failed"]:
+        # exit code 4; its message is the last line on stderr (the per-capture reasons were printed above)
+        settings(ctx).json = False  # the JSON summary line is already out
+        raise PartialFailure(f"{summary['failed']} of {len(captures)} captures failed; see failure.json in their "
+                             "workspace folders")
+
+
+def _progress(ctx, total: int):
+    from tqdm import tqdm
+
+    s = settings(ctx)
+    return tqdm(total=total, unit="capture", desc="ici run", file=sys.stderr,
+                disable=True if s.verbosity < 0 or s.json else None, leave=False)  # None: off when not a terminal
+
+
+def _emit_validation(ctx, pipeline, captures, problems) -> None:
+    from ici_cli.errors import InputError
+
+    document = {"pipeline": str(pipeline.path), "steps": list(pipeline.steps), "captures": [c.name for c in captures],
+                "problems": problems}
+    if settings(ctx).json:
+        click.echo(json.dumps({"ok": not problems, **document}))
+    else:
+        for problem in problems:
+            click.echo(problem)
+        click.echo(f"{pipeline.path}: {len(pipeline.steps)} steps, {len(captures)} captures, "
+                   f"{len(problems)} problem{'' if len(problems) == 1 else 's'}")
+    if problems:
+        settings(ctx).json = False
+        raise InputError(f"{len(problems)} problem{'' if len(problems) == 1 else 's'} found; nothing was computed", path=pipeline.path)

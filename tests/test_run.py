@@ -1,0 +1,186 @@
+"""``ici run``: pipelines over capture folders, skipping, failures that do not stop a batch, the workspace
+lock, JSON lines, and identical results across the serial, process and Dask executors."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from ici_cli.cli.main import cli
+
+PIPELINE = """
+[pipeline]
+steps = ["rectify", "match", "export-pointcloud"]
+calib = "sample/calibration.json"
+
+[match]
+min-disparity = -0.4
+max-disparity = 1.4
+disparity-step = 0.05
+"""
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def small_ici(tmp_path_factory):
+    """A small simulated line-scan capture (96 px wide, 5 rows) with its true calibration."""
+    from ici_cli.io.atomic import OutputFolder
+    from ici_cli.io.sample import write_sample
+    from ici_cli.simulate import simulate
+
+    root = tmp_path_factory.mktemp("ici_sample")
+    with OutputFolder(root / "sample") as out:
+        write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
+    return root / "sample"
+
+
+def _batch(root: Path, sample: Path, names=("c1", "c2", "c3")) -> Path:
+    shutil.copytree(sample, root / "sample", dirs_exist_ok=True)
+    for name in names:
+        folder = root / "captures" / name
+        folder.mkdir(parents=True)
+        for file in ("capture.tif", "capture.json"):
+            shutil.copy(sample / file, folder / file)
+    (root / "pipeline.toml").write_text(PIPELINE)
+    return root / "pipeline.toml"
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_batch_skips_done_captures_and_survives_a_bad_one(tmp_path, small_ici):
+    pipeline = _batch(tmp_path, small_ici)
+    (tmp_path / "captures" / "c2" / "capture.tif").write_bytes(b"")  # a zero-byte capture in the middle
+    ws = tmp_path / "ws"
+    result = run("--json", "run", pipeline, str(tmp_path / "captures" / "*"), "-o", ws)
+    assert result.exit_code == 4, result.output  # partial failure
+    lines = [json.loads(line) for line in result.output.splitlines() if line.startswith("{")]
+    records = {r["capture"]: r for r in lines if "capture" in r}
+    assert records["c1"]["status"] == records["c3"]["status"] == "done"
+    assert records["c2"]["status"] == "failed" and records["c2"]["step"] == "rectify"
+    assert "c2/capture.tif" in records["c2"]["error"] and "\n" not in records["c2"]["error"]
+    assert lines[-1]["final"] and lines[-1]["summary"] == {"done": 2, "skipped": 0, "failed": 1}
+    assert json.loads((ws / "c2" / "failure.json").read_text())["step"] == "rectify"
+    assert not (ws / "c2" / "rectify").exists()  # nothing partial
+    first = _digest(ws / "c1" / "export-pointcloud" / "height_map.tif")
+    # fixed: the next run redoes only c2; c1 and c3 are skipped
+    shutil.copy(small_ici / "capture.tif", tmp_path / "captures" / "c2" / "capture.tif")
+    result = run("--json", "run", pipeline, str(tmp_path / "captures" / "*"), "-o", ws)
+    assert result.exit_code == 0, result.output
+    statuses = {r["capture"]: r["status"] for r in map(json.loads, result.output.splitlines()) if "capture" in r}
+    assert statuses == {"c1": "skipped", "c2": "done", "c3": "skipped"}
+    assert not (ws / "c2" / "failure.json").exists()
+    result = run("--json", "run", pipeline, tmp_path / "captures" / "c1", "-o", ws, "--force")
+    assert json.loads(result.output.splitlines()[0])["status"] == "done"
+    assert _digest(ws / "c1" / "export-pointcloud" / "height_map.tif") == first  # the same result again
+
+
+def test_validate_checks_everything_before_compute(tmp_path, small_ici):
+    pipeline = _batch(tmp_path, small_ici, names=("c1", "c2"))
+    (tmp_path / "captures" / "c2" / "capture.json").unlink()
+    result = run("run", pipeline, str(tmp_path / "captures" / "*"), "-o", tmp_path / "ws", "--validate")
+    assert result.exit_code == 2 and "c2/capture" in result.output and "1 problem found" in result.output
+    assert not (tmp_path / "ws").exists()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[pipeline]\nsteps = ['rectify', 'smooth']\ncalib = 'c.json'\n", "unknown step 'smooth'"),
+    ("[pipeline]\nsteps = ['match']\n[match]\nmax-disparityy = 3\n", "max-disparityy: no such option"),
+    ("[pipeline]\nsteps = ['match']\n[match]\nviews = 'x.tif'\n", "views: set by the pipeline's wiring"),
+    ("[pipeline]\nsteps = ['match']\n[rectify]\nalpha = 0\n", "[rectify] is not a step of this pipeline"),
+    ("[pipeline]\nsteps = ['rectify']\n", "needs calib"),
+    ("[pipeline\nsteps = 1", "not valid TOML"),
+])
+def test_bad_pipeline_files(tmp_path, text, message):
+    (tmp_path / "p.toml").write_text(text)
+    (tmp_path / "cap").mkdir()
+    result = run("run", tmp_path / "p.toml", tmp_path / "cap", "-o", tmp_path / "ws")
+    assert result.exit_code == 2 and message in result.output and "p.toml" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_no_capture_matched(tmp_path):
+    (tmp_path / "p.toml").write_text("[pipeline]\nsteps = ['match']\n")
+    result = run("run", tmp_path / "p.toml", str(tmp_path / "none" / "*"), "-o", tmp_path / "ws")
+    assert result.exit_code == 3 and "matched no capture" in result.output
+
+
+def test_executors_give_identical_results(tmp_path, small_ici):
+    pipeline = _batch(tmp_path, small_ici, names=("c1", "c2"))
+    digests = {}
+    for executor in ("serial", "process", "dask"):
+        ws = tmp_path / f"ws_{executor}"
+        result = run("run", pipeline, str(tmp_path / "captures" / "*"), "-o", ws, "--executor", executor,
+                     "--workers", 2)
+        assert result.exit_code == 0, result.output
+        digests[executor] = [_digest(ws / c / "match" / "disparity.tif") for c in ("c1", "c2")]
+    assert digests["serial"] == digests["process"] == digests["dask"]
+
+
+def test_a_second_run_on_a_locked_workspace_says_so(tmp_path):
+    from ici_cli.run.workspace import WorkspaceLock
+
+    (tmp_path / "p.toml").write_text("[pipeline]\nsteps = ['match']\n")
+    (tmp_path / "cap").mkdir()
+    (tmp_path / "cap" / "left.png").write_bytes(b"")
+    (tmp_path / "cap" / "right.png").write_bytes(b"")
+    with WorkspaceLock(tmp_path / "ws"):
+        result = run("run", tmp_path / "p.toml", tmp_path / "cap", "-o", tmp_path / "ws")
+        assert result.exit_code == 2 and "in use by another `ici run`" in result.output and "--wait" in result.output
+        started = time.monotonic()
+        result = run("run", tmp_path / "p.toml", tmp_path / "cap", "-o", tmp_path / "ws", "--wait", 0.5)
+        assert result.exit_code == 2 and time.monotonic() - started >= 0.5
+
+
+def _ici(*args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "ici_cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def test_sigkill_leaves_no_partial_output_and_the_next_run_completes(tmp_path, small_ici):
+    import signal
+
+    pipeline = _batch(tmp_path, small_ici, names=("c1",))
+    ws = tmp_path / "ws"
+    process = _ici("run", pipeline, tmp_path / "captures" / "c1", "-o", ws)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (ws / "c1" / "rectify").exists():
+        time.sleep(0.02)  # kill it once the first step is in place, while the next one is being written
+    time.sleep(0.3)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    for step in ("match", "export-pointcloud"):
+        folder = ws / "c1" / step
+        assert not folder.exists() or (folder / "manifest.json").is_file()  # absent or complete, never partial
+    assert not (ws / "c1" / "manifest.json").exists() or (ws / "c1" / "export-pointcloud").is_dir()
+    result = run("--json", "run", pipeline, tmp_path / "captures" / "c1", "-o", ws)
+    assert result.exit_code == 0, result.output
+    assert (ws / "c1" / "export-pointcloud" / "height_map.tif").is_file()
+    assert not [p for p in (ws / "c1").iterdir() if p.name.startswith(".")]  # the killed run's staging is gone
+
+
+def test_two_runs_started_together_do_not_corrupt_the_workspace(tmp_path, small_ici):
+    pipeline = _batch(tmp_path, small_ici, names=("c1", "c2"))
+    ws = tmp_path / "ws"
+    spec = str(tmp_path / "captures" / "*")
+    first, second = _ici("run", pipeline, spec, "-o", ws), _ici("run", pipeline, spec, "-o", ws)
+    codes = sorted([first.wait(), second.wait()])
+    outputs = first.stderr.read() + second.stderr.read()
+    # the later one finds the workspace held (or, started after the first finished, skips everything)
+    assert codes in ([0, 2], [0, 0])
+    assert codes == [0, 0] or "in use by another `ici run`" in outputs
+    result = run("--json", "run", pipeline, spec, "-o", ws, "--wait", 30)
+    statuses = [json.loads(line)["status"] for line in result.output.splitlines() if '"capture"' in line]
+    assert statuses == ["skipped", "skipped"]  # what the winner wrote is complete and intact
