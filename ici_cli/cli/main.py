@@ -136,6 +136,14 @@ class IciGroup(click.Group):
                 raise
             report_error(ctx, error, int(error.exit_code))
             ctx.exit(int(error.exit_code))
+        except click.UsageError as error:
+            # one line like every other error (click would print the usage block and a hint first)
+            if _debug(ctx):
+                raise
+            command = " ".join(part for part in (error.ctx.command_path if error.ctx else "ici").split()[1:])
+            hint = f" (see: ici {command} --help)" if command else ""
+            report_error(ctx, RuntimeError(error.format_message() + hint), int(ExitCode.USAGE_OR_INPUT))
+            ctx.exit(int(ExitCode.USAGE_OR_INPUT))
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
         except KeyboardInterrupt:

@@ -14,7 +14,7 @@ def rectify_capture(ctx, capture_path, calib_path, line_scan_name, uncalibrated,
     from ici_cli.errors import InputError
     from ici_cli.io.atomic import atomic_write_text
     from ici_cli.io.calibration import read_calibration
-    from ici_cli.io.capture import read_capture, sidecar_path
+    from ici_cli.io.capture import read_capture, read_sidecar, sidecar_path
     from ici_cli.io.images import write_tiff
     from ici_cli.rectify.linescan import plan, rectify_stack
 
@@ -27,6 +27,7 @@ def rectify_capture(ctx, capture_path, calib_path, line_scan_name, uncalibrated,
     if line_scan_name not in cameras:
         raise InputError(f"has no line-scan camera {line_scan_name!r}", path=calib_path)
     cam = cameras[line_scan_name]
+    read_sidecar(sidecar_path(capture_path))  # a missing or broken sidecar is refused before any work
     inputs = [Path(capture_path), sidecar_path(capture_path), Path(calib_path)]
 
     def work(out, manifest):

@@ -81,10 +81,21 @@ def read_tiff(path: Path | str) -> np.ndarray:
 
     path = Path(path)
     _check_readable(path)
+    quiet = logging.getLogger("tifffile")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # it logs what it could not read; the one-line error below says it
     try:
-        array = tifffile.imread(path)
+        with tifffile.TiffFile(path) as tif:
+            declared = tif.shaped_metadata[0].get("shape") if tif.shaped_metadata else None
+            array = tif.asarray()
     except Exception as exc:  # tifffile raises many types for corrupt files
         raise InputError(f"not a readable TIFF ({type(exc).__name__}: {exc})", path=path) from exc
+    finally:
+        quiet.setLevel(level)
+    if declared is not None and tuple(declared) != array.shape:
+        # a truncated file still yields its first pages
+        raise InputError(f"not a readable TIFF (truncated or corrupt: it declares shape {tuple(declared)}, "
+                         f"only {array.shape} could be read)", path=path)
     if array.size == 0:
         raise InputError("TIFF holds no pixels", path=path)
     return _normalise_dtype(np.asarray(array), path)

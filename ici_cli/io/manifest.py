@@ -74,9 +74,18 @@ class Manifest:
     results: dict = field(default_factory=dict)
 
     def add_inputs(self, paths) -> None:
+        from ici_cli.errors import InputError
+
         for path in paths:
             path = Path(path)
-            self.inputs[str(path)] = sha256_file(path)
+            try:
+                self.inputs[str(path)] = sha256_file(path)
+            except FileNotFoundError:
+                raise InputError("no such file", path=path) from None
+            except IsADirectoryError:
+                raise InputError("is a folder, expected a file", path=path) from None
+            except PermissionError:
+                raise InputError("permission denied", path=path) from None
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
