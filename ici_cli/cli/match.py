@@ -46,6 +46,28 @@ HELP = {
 }
 
 
+def _stack_geometry(files: list[Path]) -> dict | None:
+    """The baselines and reference view of a rectified stack from its sidecar (``rectified.json``), if any."""
+    import json
+
+    if len(files) != 1 or files[0].suffix.lower() not in (".tif", ".tiff"):
+        return None
+    sidecar = files[0].with_suffix(".json")
+    if not sidecar.is_file():
+        return None
+    from ici_cli.errors import InputError
+    from ici_cli.io.documents import read_json
+
+    data = read_json(sidecar, "rectified stack sidecar")
+    if not isinstance(data, dict) or "baselines" not in data:
+        return None
+    values = data["baselines"]
+    if not isinstance(values, list) or not all(isinstance(v, (int, float)) for v in values) \
+            or not isinstance(data.get("reference_view"), int):
+        raise InputError("baselines / reference_view: expected numbers", path=sidecar)
+    return {"path": sidecar, "baselines": values, "reference_view": data["reference_view"]}
+
+
 def _write_result(out, result) -> dict:
     import numpy as np
 
@@ -81,8 +103,8 @@ def _write_result(out, result) -> dict:
 @click.option("--reference", "reference_index", type=int, default=None,
               help="With --views: index of the reference view (default: the middle one).")
 @click.option("--baselines", type=str, default=None,
-              help="With --views: comma-separated baseline of every view relative to the reference "
-                   "(default: regular, view i has baseline i − reference).")
+              help="With --views: comma-separated baseline of every view, or 'regular' (view i at i − reference). "
+                   "Default: the stack's own, from the rectified.json `ici rectify` writes beside it, else regular.")
 @overwrite_option
 @click.pass_context
 def match(ctx: click.Context, left, right, outdir, backend, vertical, views, reference_index, baselines, overwrite,
@@ -111,6 +133,17 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         from ici_cli.io.images import expand_inputs
 
         inputs = expand_inputs(views)
+        geometry = _stack_geometry(inputs) if baselines is None else None
+        if geometry is not None:
+            # a rectified line-scan stack knows its views' baselines; with a skewed transport they are not
+            # regular (up to 2 % off at 5°) and regular ones would scale every height by that much
+            inputs.append(geometry["path"])
+            baselines = ",".join(repr(float(b)) for b in geometry["baselines"])
+            if reference_index is None:
+                reference_index = int(geometry["reference_view"])
+            parameters["baselines_from"] = str(geometry["path"])
+        if baselines == "regular":
+            baselines = None
 
     def work(out, manifest):
         with manifest.stage("read"):
