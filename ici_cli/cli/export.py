@@ -18,6 +18,24 @@ import click
 from ici_cli.cli.common import ListOf, emit, overwrite_option, run_into_folder
 
 
+def _rectified_calibrated(match: Path, stack: str | None) -> bool:
+    """Whether the matched stack was rectified with the calibration (False for `ici rectify --uncalibrated`):
+    from the stack's rectified.json (--stack, or the one the match took its baselines from)."""
+    from ici_cli.io.documents import read_json
+    from ici_cli.io.manifest import read_manifest
+
+    candidates = [Path(stack).with_suffix(".json")] if stack else []
+    source = ((read_manifest(match) or {}).get("parameters") or {}).get("baselines_from")
+    if source:
+        candidates.append(Path(source))
+    for sidecar in candidates:
+        if sidecar.is_file():
+            data = read_json(sidecar, "rectified stack sidecar")
+            if isinstance(data, dict) and isinstance(data.get("calibrated"), bool):
+                return data["calibrated"]
+    return True
+
+
 @click.command("export-pointcloud", context_settings={"show_default": True})
 @click.argument("match_dir", type=click.Path(file_okay=False, exists=True))
 @click.option("--calib", "calib_path", required=True, type=click.Path(dir_okay=False), help="Calibration file.")
@@ -77,7 +95,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                 if len(calibration.line_scan_cameras) != 1:
                     raise InputError("holds several line-scan cameras", path=calib_path)
                 camera = next(iter(calibration.line_scan_cameras.values()))
-                rect = plan(camera)
+                rect = plan(camera, calibrated=_rectified_calibrated(match, stack))
                 try:
                     points, heights = line_scan_points(disparity.astype(np.float64), rect)
                 except ValueError as exc:

@@ -149,6 +149,12 @@ class IciGroup(click.Group):
         except KeyboardInterrupt:
             click.echo("ici: interrupted", err=True)
             ctx.exit(130)
+        except BrokenPipeError:
+            # the reader went away (`ici ... | head`): stop quietly, as a SIGPIPE would
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            ctx.exit(141)
         except MemoryError as error:
             if _debug(ctx):
                 raise
