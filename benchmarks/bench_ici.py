@@ -144,6 +144,68 @@ def main() -> None:
     print(table(["rectification", "step RMS error µm", "10 c: above stage plane / above nearby stage",
                  "2 c: above stage plane / above nearby stage", "median |Δh| µm",
                  "cells off by > 50 µm %", "rectify + match Mpx/s"], rows))
+    print()
+    print(throughput())
+
+
+def _timed(*args) -> tuple[float, float]:
+    """(seconds, peak RSS MiB) of one ``ici`` command in its own process."""
+    import os
+    import subprocess
+
+    from benchmarks.common import ICI
+
+    start = time.perf_counter()
+    process = subprocess.Popen([ICI, "-q", *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(process.pid, 0)
+    seconds = time.perf_counter() - start
+    if status != 0:
+        raise RuntimeError(process.stderr.read().decode())
+    return seconds, usage.ru_maxrss / 1024
+
+
+def throughput() -> str:
+    """rectify + match + export for 9 views and 32 disparities, Mpx/s of height map; the same on a long capture
+    (the sample tiled to 20 000 triggers) run in memory-bounded strips."""
+    import tifffile
+
+    from ici_cli.io.capture import read_sidecar
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
+            SAMPLE / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
+            SAMPLE / "capture.tif", "-o", work / "calib.json")
+        pages = tifffile.imread(SAMPLE / "capture.tif")
+        reps = int(np.ceil(20000 / pages.shape[1]))
+        long = np.concatenate([pages] * reps, axis=1)[:, :20000]
+        (work / "long").mkdir()
+        tifffile.imwrite(work / "long" / "capture.tif", long, compression="zlib")
+        (work / "long" / "capture.json").write_text(json.dumps(read_sidecar(SAMPLE / "capture.json")))
+        labels = ["--min-disparity", -0.2, "--max-disparity", 1.35, "--disparity-step", 0.05]  # 32 labels
+        for name, capture, extra in (("sample, 32 labels", SAMPLE / "capture.tif", []),
+                                     ("sample, 32 labels, --no-subpixel-census", SAMPLE / "capture.tif",
+                                      ["--no-subpixel-census"]),
+                                     ("20 000 triggers, 32 labels, default --max-memory 2 GiB",
+                                      work / "long" / "capture.tif", [])):
+            tag = str(abs(hash(name)))
+            t_r, m_r = _timed("rectify", capture, "--calib", work / "calib.json", "-o", work / f"r{tag}")
+            t_m, m_m = _timed("match", "--views", work / f"r{tag}" / "rectified.tif", "--vertical", *labels, "--p1", 8,
+                              *extra, "-o", work / f"m{tag}")
+            t_e, m_e = _timed("export-pointcloud", work / f"m{tag}", "--calib", work / "calib.json", "-o",
+                              work / f"e{tag}")
+            manifest = json.loads((work / f"m{tag}" / "manifest.json").read_text())
+            size = manifest["results"]["size"]
+            strips = manifest["results"]["strips"]
+            px = size[0] * size[1]
+            total = t_r + t_m + t_e
+            rows.append([name, f"{size[0]}×{size[1]}", strips, f"{t_r:.1f} / {t_m:.1f} / {t_e:.1f}",
+                         f"{px / total / 1e6:.3f}", f"{max(m_r, m_m, m_e):.0f}"])
+    return ("Throughput: rectify + match (9 views) + export-pointcloud, each a command of its own (start-up "
+            "included); Mpx/s of height map (goal ≥ 0.3)\n\n"
+            + table(["capture", "height map px", "strips", "seconds rectify / match / export", "Mpx/s",
+                     "peak RSS MiB"], rows))
 
 
 if __name__ == "__main__":

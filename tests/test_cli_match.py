@@ -66,6 +66,25 @@ def test_views_stack(tmp_path):
     assert len(manifest["inputs"]) == 1
 
 
+def test_views_stack_takes_its_baselines_from_the_rectified_sidecar(tmp_path):
+    # views at uneven baselines (as a skewed transport leaves them): the sidecar `ici rectify` writes knows them
+    truth = np.full((48, 128), 1.5, np.float32)
+    baselines = [-1.1, 0.0, 0.95, 2.1]
+    views = [_warp_pair(truth * b, seed=12)[1] if b else _warp_pair(truth, seed=12)[0] for b in baselines]
+    write_tiff(tmp_path / "rectified.tif", np.stack(views))
+    (tmp_path / "rectified.json").write_text(json.dumps({"baselines": baselines, "reference_view": 1}))
+    result = run("match", "--views", tmp_path / "rectified.tif", "-o", tmp_path / "out", "--min-disparity", -4,
+                 "--max-disparity", 4, "--disparity-step", 0.25, "--p1", 8)
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["parameters"]["view_baselines"] == baselines and manifest["parameters"]["reference_view"] == 1
+    assert np.median(np.abs(read_map(tmp_path / "out" / "disparity.tif")[4:-4, 16:-16] - 1.5)) < 0.15
+    result = run("match", "--views", tmp_path / "rectified.tif", "-o", tmp_path / "regular", "--baselines", "regular",
+                 "--reference", 1, "--min-disparity", -4, "--max-disparity", 4, "--disparity-step", 0.25)
+    assert json.loads((tmp_path / "regular" / "manifest.json").read_text())["parameters"]["view_baselines"] == \
+        [-1.0, 0.0, 1.0, 2.0]
+
+
 def _one_line_error(result, *fragments):
     assert result.exit_code == 2, result.output
     lines = [line for line in result.output.strip().splitlines() if line.startswith("ici: error:")]
