@@ -41,6 +41,13 @@ def regions(grid, objects):
     return out
 
 
+def calibrate(output: Path) -> None:
+    """`ici calibrate ici` from the sample's board views, as the README's main job runs it."""
+    ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
+        SAMPLE / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
+        SAMPLE / "capture.tif", "-o", output)
+
+
 def truth_on_grid(grid, gt, gt_grid):
     """The GT height map resampled (nearest) onto our grid's cells."""
     rows, cols = np.mgrid[0:grid.heights.shape[0], 0:grid.heights.shape[1]]
@@ -92,9 +99,7 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
-            SAMPLE / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
-            SAMPLE / "capture.tif", "-o", work / "calib.json")
+        calibrate(work / "calib.json")
         camera = read_calibration(work / "calib.json").line_scan_cameras["ici"]
         for label, flag in (("calibrated", []), ("uncalibrated", ["--uncalibrated"])):
             start = time.perf_counter()
@@ -174,9 +179,7 @@ def throughput() -> str:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
-            SAMPLE / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
-            SAMPLE / "capture.tif", "-o", work / "calib.json")
+        calibrate(work / "calib.json")
         pages = tifffile.imread(SAMPLE / "capture.tif")
         reps = int(np.ceil(20000 / pages.shape[1]))
         long = np.concatenate([pages] * reps, axis=1)[:, :20000]

@@ -54,8 +54,9 @@ def run(work: Path, skew: float, rows: int) -> list:
         rect = plan(camera, calibrated=(label == "calibrated"))
         points, heights = line_scan_points(read_map(folder / f"m_{label}/disparity.tif").astype(np.float64), rect)
         grid = height_map(points, heights, rect.camera)
-        boxes = regions(grid, {"steps": objects["steps"], "coins": []})
+        boxes = regions(grid, {"steps": objects["steps"], "coins": objects["coins"]})
         stats = {s.name: s for s in measure(grid.heights, boxes)}
+        plane = [100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1) for c in objects["coins"]]
         above = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
         first = objects["steps"][0]
         base = stats[f"step {first['height_mm']}"].median_um / 1000
@@ -74,7 +75,7 @@ def run(work: Path, skew: float, rows: int) -> list:
             coins.append(100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1))
         out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(above))):.1f}",
                     f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
-                    f"{coins[0]:+.2f} %", f"{coins[1]:+.2f} %"])
+                    f"{coins[0]:+.2f} % / {plane[0]:+.2f} %", f"{coins[1]:+.2f} % / {plane[1]:+.2f} %"])
     return out
 
 
@@ -85,9 +86,10 @@ def main() -> None:
             rows_out += run(Path(tmp), skew, rows)
     print("ICI sweep (t3 = skew/100; disparity labels of 25 µm of height over −0.5..3.0 mm, from rectified.json; "
           "step heights as region medians above the calibrated stage plane and as differences to the first step; "
-          "coins against the nearby stage)\n")
+          "coins against a strip of stage just downstream and against the calibrated stage plane)\n")
     print(table(["skew", "rows", "rectification", "steps above the stage plane: RMS error µm",
-                 "step differences to the first step: RMS error µm", "10 c", "2 c"], rows_out))
+                 "step differences to the first step: RMS error µm", "10 c: vs nearby stage / vs stage plane",
+                 "2 c: vs nearby stage / vs stage plane"], rows_out))
 
 
 if __name__ == "__main__":

@@ -69,6 +69,17 @@ def run_into_folder(ctx: click.Context, *, outdir: Path, overwrite: bool, parame
     return {"status": "done", "output": str(outdir), "results": results, "timings_s": manifest.timings_s}
 
 
+def choose_rig(calibration, rig_name: str | None, calib_path) -> tuple[str, object]:
+    """(name, rig) named by --rig, or the calibration's only rig; a one-line input error otherwise."""
+    from ici_cli.errors import InputError
+
+    rigs = calibration.rigs
+    name = rig_name or (next(iter(rigs)) if len(rigs) == 1 else None)
+    if name not in rigs:
+        raise InputError(f"has rigs {', '.join(rigs) or 'none'}: name one with --rig", path=calib_path)
+    return name, rigs[name]
+
+
 class ListOf(click.ParamType):
     """Comma-separated numbers, e.g. ``0.5,1,1.5`` (also accepts a list from a TOML config)."""
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from ici_cli.cli.common import ListOf, emit, overwrite_option, run_into_folder
+from ici_cli.cli.common import ListOf, choose_rig, emit, overwrite_option, run_into_folder
 
 
 def _rectified_calibrated(match: Path, stack: str | None) -> bool:
@@ -118,11 +118,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                                          "spacing_mm": grid.spacing_mm,
                                          "valid_percent": round(100 * float(np.isfinite(grid.heights).mean()), 2)}
             else:
-                rigs = calibration.rigs
-                name = rig_name or (next(iter(rigs)) if len(rigs) == 1 else None)
-                if name not in rigs:
-                    raise InputError("name the rig with --rig", path=calib_path)
-                rig = rigs[name]
+                name, rig = choose_rig(calibration, rig_name, calib_path)
                 pair_name = pair or (next(iter(rig.pairs)) if len(rig.pairs) == 1 else None)
                 if pair_name not in rig.pairs:
                     raise InputError(f"rig {name!r} has pairs {', '.join(rig.pairs)}: name one with --pair",

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import click
 
-from ici_cli.cli.common import ListOf, dataclass_options, emit, overwrite_option, run_into_folder
+from ici_cli.cli.common import ListOf, choose_rig, dataclass_options, emit, overwrite_option, run_into_folder
 from ici_cli.fuse import METHODS, FuseParameters
 
 HELP = {
@@ -90,11 +90,7 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
     if len(folders) < 2:
         raise click.UsageError("give at least two match folders (the horizontal and the vertical pair)")
     calibration = read_calibration(calib_path)
-    rigs = calibration.rigs
-    name = rig_name or (next(iter(rigs)) if len(rigs) == 1 else None)
-    if name not in rigs:
-        raise InputError(f"has rigs {', '.join(rigs) or 'none'}: name one with --rig", path=calib_path)
-    rig = rigs[name]
+    name, rig = choose_rig(calibration, rig_name, calib_path)
     names = list(pair_names) if pair_names else ["horizontal", "vertical"]
     if len(names) != len(folders):
         raise click.UsageError(f"{len(folders)} match folders but {len(names)} pair names (--pairs)")

@@ -109,13 +109,14 @@ class IciGroup(click.Group):
         return sorted(set(self.lazy) | set(self.commands))
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
-        if name in self.commands:
-            return self.commands[name]
-        if name not in self.lazy:
-            return None
-        module_name, attribute = self.lazy[name][0].split(":")
-        command = getattr(importlib.import_module(module_name), attribute)
-        self.commands[name] = command
+        command = self.commands.get(name)
+        if command is None:
+            if name not in self.lazy:
+                return None
+            module_name, attribute = self.lazy[name][0].split(":")
+            command = getattr(importlib.import_module(module_name), attribute)
+            self.commands[name] = command
+        # every time, not only on first load: a process may run several commands (ici run, tests)
         table = (ctx.default_map or {}).get(name)
         if table:
             check_config_table(click.Context(command, parent=ctx, info_name=name, default_map=table), command)

@@ -48,8 +48,6 @@ HELP = {
 
 def _stack_geometry(files: list[Path]) -> dict | None:
     """The baselines and reference view of a rectified stack from its sidecar (``rectified.json``), if any."""
-    import json
-
     if len(files) != 1 or files[0].suffix.lower() not in (".tif", ".tiff"):
         return None
     sidecar = files[0].with_suffix(".json")

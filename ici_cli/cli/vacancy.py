@@ -16,7 +16,7 @@ from pathlib import Path
 
 import click
 
-from ici_cli.cli.common import emit, overwrite_option, run_into_folder
+from ici_cli.cli.common import choose_rig, emit, overwrite_option, run_into_folder
 
 CLEARANCE_FRACTION = 0.12  # of the prism height: 0.3 m of a 2.5 m prism, above kerb stones and ground noise
 
@@ -88,11 +88,7 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
         from ici_cli.io.calibration import read_calibration
 
         calibration = read_calibration(calib_path)
-        rigs = calibration.rigs
-        name = rig_name or (next(iter(rigs)) if len(rigs) == 1 else None)
-        if name not in rigs:
-            raise InputError(f"has rigs {', '.join(rigs) or 'none'}: name one with --rig", path=calib_path)
-        rig = rigs[name]
+        _, rig = choose_rig(calibration, rig_name, calib_path)
     needs_ground = frame == "ground" and reconstruction != "sparse-uncalibrated"
     if needs_ground and (rig is None or "ground" not in rig.frames):
         raise InputError("the spaces are in the ground frame but no calibration with a rig frame 'ground' was "

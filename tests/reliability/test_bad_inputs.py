@@ -83,7 +83,7 @@ def _retype_capture(d, good, dtype):
 
     ici, args = _capture(d, good)
     pages = tifffile.imread(ici / "capture.tif")
-    tifffile.imwrite(ici / "capture.tif", pages.astype(dtype))
+    tifffile.imwrite(ici / "capture.tif", pages.astype(dtype), photometric="minisblack")
     return args
 
 
@@ -91,7 +91,7 @@ def _drop_page(d, good):
     import tifffile
 
     ici, args = _capture(d, good)
-    tifffile.imwrite(ici / "capture.tif", tifffile.imread(ici / "capture.tif")[:-1])
+    tifffile.imwrite(ici / "capture.tif", tifffile.imread(ici / "capture.tif")[:-1], photometric="minisblack")
     return args
 
 

@@ -47,12 +47,15 @@ def _ici(preexec, *args):
                           preexec_fn=preexec, env=env, cwd="/tmp")
 
 
+def _copy_pair(folder: Path) -> None:
+    for side in ("left", "right"):
+        shutil.copy(PAIR / f"{side}.png", folder / f"{side}.png")
+
+
 def test_unreadable_file(tmp_path):
     preexec, folder = _as_other_user(tmp_path)
+    _copy_pair(folder)
     try:
-        for side in ("left", "right"):
-            shutil.copy(PAIR / f"{side}.png", folder / f"{side}.png")
-            os.chmod(folder / f"{side}.png", 0o644)
         os.chmod(folder / "right.png", 0o000)
         result = _ici(preexec, "match", folder / "left.png", folder / "right.png", "-o", folder / "out")
         assert result.returncode == 2, result.stderr
@@ -65,10 +68,8 @@ def test_unreadable_file(tmp_path):
 
 def test_output_folder_not_writable(tmp_path):
     preexec, folder = _as_other_user(tmp_path)
+    _copy_pair(folder)
     try:
-        for side in ("left", "right"):
-            shutil.copy(PAIR / f"{side}.png", folder / f"{side}.png")
-            os.chmod(folder / f"{side}.png", 0o644)
         locked = folder / "locked"
         locked.mkdir()
         os.chmod(locked, 0o555)
