@@ -150,7 +150,46 @@ def main() -> None:
                  "2 c: above stage plane / above nearby stage", "median |Δh| µm",
                  "cells off by > 50 µm %", "rectify + match Mpx/s"], rows))
     print()
+    print(switches())
+    print()
     print(throughput())
+
+
+def switches() -> str:
+    """Depth denoising and sub-trigger refinement switched on and off (estimated calibration, the sample)."""
+    from ici_cli.heights import height_map, line_scan_points
+    from ici_cli.io.calibration import read_calibration
+    from ici_cli.io.maps import read_map
+    from ici_cli.measure import measure
+    from ici_cli.rectify.linescan import plan
+
+    objects = json.loads((SAMPLE / "ground_truth" / "objects.json").read_text())["objects"]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        calibrate(work / "calib.json")
+        rect = plan(read_calibration(work / "calib.json").line_scan_cameras["ici"])
+        ici("rectify", SAMPLE / "capture.tif", "--calib", work / "calib.json", "-o", work / "r")
+        for label, extra in (("default (parabola sub-trigger refinement, median 5)", []),
+                             ("--denoise weighted_median (radius 7)", ["--denoise", "weighted_median"]),
+                             ("--no-subpixel (whole labels of 50 µm)", ["--no-subpixel"]),
+                             ("--no-subpixel-census (faster)", ["--no-subpixel-census"])):
+            tag = str(len(rows))
+            start = time.perf_counter()
+            ici("match", "--views", work / "r/rectified.tif", "--vertical", "--min-disparity", -0.4, "--max-disparity",
+                1.4, "--disparity-step", 0.02, "--p1", 8, *extra, "-o", work / f"m{tag}")
+            seconds = time.perf_counter() - start
+            points, heights = line_scan_points(read_map(work / f"m{tag}/disparity.tif").astype(np.float64), rect)
+            grid = height_map(points, heights, rect.camera)
+            stats = {x.name: x for x in measure(grid.heights, regions(grid, objects))}
+            errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
+            coins = [100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1) for c in objects["coins"]]
+            flatness = np.mean([stats[f"step {s['height_mm']}"].flatness_rms_um for s in objects["steps"]])
+            rows.append([label, f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}", f"{coins[0]:+.2f} %",
+                         f"{coins[1]:+.2f} %", f"{flatness:.1f}", f"{seconds:.1f}"])
+    return ("Switches (estimated calibration; heights above the stage plane; flatness = mean RMS of the five step "
+            "regions about their robust planes)\n\n"
+            + table(["matching", "step RMS error µm", "10 c", "2 c", "flatness RMS µm", "match s"], rows))
 
 
 def _timed(*args) -> tuple[float, float]:

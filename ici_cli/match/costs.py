@@ -102,21 +102,26 @@ def shift_columns(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarr
     Cubic convolution (Keys, a = −0.5; edges replicated): linear interpolation blurs a half-pixel shift
     with [½, ½] but leaves a whole one sharp, so matching costs would favour whole shifts of every view and
     bias sub-pixel disparities (tens of µm per step on the ICI sample); the cubic kernel keeps the contrast.
+    The shift is the same for every pixel, so it is one 4-tap filter (OpenCV) and a whole-column shift.
     """
+    import cv2
+
     h, w = image.shape[:2]
-    x = np.arange(w) - shift
-    inside = (x >= 0) & (x <= w - 1)
-    base = np.floor(x)
-    t = (x - base).astype(np.float32)
-    # Keys weights for the samples at base − 1, base, base + 1, base + 2
-    weights = (((-0.5 * t + 1.0) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1.0,
-               ((-1.5 * t + 2.0) * t + 0.5) * t, (0.5 * t - 0.5) * t * t)
-    out = None
-    for offset, weight in zip((-1, 0, 1, 2), weights):
-        columns = np.clip(base.astype(np.int64) + offset, 0, w - 1)
-        term = image[:, columns] * weight.reshape((1, w) + (1,) * (image.ndim - 2))
-        out = term if out is None else out + term
-    return out, inside
+    inside = (np.arange(w) - shift >= 0) & (np.arange(w) - shift <= w - 1)
+    whole = int(np.floor(shift))
+    t = float(shift) - whole
+    image = np.asarray(image, np.float32)
+    if t == 0:
+        filtered, offset = image, whole
+    else:
+        f = 1.0 - t  # x − shift = (x − whole − 1) + f: interpolate at +f from column x − whole − 1
+        taps = np.array([((-0.5 * f + 1.0) * f - 0.5) * f, (1.5 * f - 2.5) * f * f + 1.0,
+                         ((-1.5 * f + 2.0) * f + 0.5) * f, (0.5 * f - 0.5) * f * f], np.float32)
+        filtered = cv2.filter2D(image, -1, taps[None, :], anchor=(1, 0), borderType=cv2.BORDER_REPLICATE)
+        if filtered.ndim < image.ndim:  # OpenCV drops a single channel axis
+            filtered = filtered[..., None]
+        offset = whole + 1
+    return filtered[:, np.clip(np.arange(w) - offset, 0, w - 1)], inside
 
 
 def _columns(shift: int, width: int):

@@ -81,8 +81,9 @@ def _dask_client(workers: int, scheduler: str | None):
         if os.path.isfile(scheduler):
             return Client(scheduler_file=scheduler), None
         return Client(scheduler), None
+    # the environment pins BLAS/OpenMP before the worker process imports NumPy (too late from client.run)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=50)
+                           silence_logs=50, env={**dict.fromkeys(_THREAD_VARIABLES, "1"), "ICI_THREADS": "1"})
     return Client(cluster), cluster
 
 
