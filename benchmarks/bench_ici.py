@@ -230,7 +230,9 @@ def throughput() -> str:
                                      ("sample, 32 labels, --no-subpixel-census", SAMPLE / "capture.tif",
                                       ["--no-subpixel-census"]),
                                      ("20 000 triggers, 32 labels, default --max-memory 2 GiB",
-                                      work / "long" / "capture.tif", [])):
+                                      work / "long" / "capture.tif", []),
+                                     ("20 000 triggers, 32 labels, --max-memory 512 MiB",
+                                      work / "long" / "capture.tif", ["--max-memory", 512 * 2**20])):
             tag = str(abs(hash(name)))
             t_r, m_r = _timed("rectify", capture, "--calib", work / "calib.json", "-o", work / f"r{tag}")
             t_m, m_m = _timed("match", "--views", work / f"r{tag}" / "rectified.tif", "--vertical", *labels, "--p1", 8,
@@ -251,4 +253,7 @@ def throughput() -> str:
 
 
 if __name__ == "__main__":
-    main()
+    if "--throughput" in sys.argv:  # only the throughput and long-capture table
+        print(throughput())
+    else:
+        main()

@@ -184,3 +184,20 @@ def test_two_runs_started_together_do_not_corrupt_the_workspace(tmp_path, small_
     result = run("--json", "run", pipeline, spec, "-o", ws, "--wait", 30)
     statuses = [json.loads(line)["status"] for line in result.output.splitlines() if '"capture"' in line]
     assert statuses == ["skipped", "skipped"]  # what the winner wrote is complete and intact
+
+
+def test_a_pair_capture_through_the_vacancy_step(tmp_path):
+    # a cron job on a parking camera: every capture folder holds left.png / right.png
+    from conftest import REPO
+
+    lot = REPO / "sample_data" / "parking"
+    (tmp_path / "captures" / "0800").mkdir(parents=True)
+    for side in ("left", "right"):
+        shutil.copy(lot / f"{side}.png", tmp_path / "captures" / "0800" / f"{side}.png")
+    (tmp_path / "p.toml").write_text(f'[pipeline]\nsteps = ["vacancy"]\ncalib = "{lot / "calibration.json"}"\n'
+                                     f'[vacancy]\nspaces = "{lot / "spaces.json"}"\n')
+    result = run("run", tmp_path / "p.toml", tmp_path / "captures" / "0800", "-o", tmp_path / "ws")
+    assert result.exit_code == 0, result.output
+    statuses = {s["id"]: s["status"] for s in json.loads((tmp_path / "ws" / "0800" / "vacancy" / "vacancy.json")
+                                                         .read_text())["spaces"]}
+    assert statuses == json.loads((lot / "ground_truth" / "occupancy.json").read_text())["status"]

@@ -71,21 +71,25 @@ def _rectified_pair(work: Path) -> tuple[Path, Path]:
     if len(pairs) != 1:
         raise InputError("the pipeline handles rigs with one pair", path=work / "rectify")
     cams = [c for c in sorted(pairs[0].iterdir()) if c.is_dir()]
-    files = [next(iter(sorted(c.iterdir()))) for c in cams]
-    reference = json.loads((work / "rectify" / "calibration.json").read_text())
-    rig = next(iter(reference["rigs"].values()))
-    pair = rig["pairs"][pairs[0].name]
-    by_camera = {c.name: f for c, f in zip(cams, files)}
-    return by_camera[pair["reference"]], by_camera[pair["other"]]
+    files = {c.name: next(iter(sorted(c.iterdir()))) for c in cams}
+    reference, other = _only_pair(work / "rectify" / "calibration.json")
+    return files[reference], files[other]
+
+
+def _only_pair(calib: Path | str) -> tuple[str, str]:
+    """The reference and other camera of the calibration's only rig with its only pair."""
+    from ici_cli.io.calibration import read_calibration
+
+    rigs = read_calibration(calib).rigs
+    rig = next(iter(rigs.values()), None)
+    if len(rigs) != 1 or len(rig.pairs) != 1:
+        raise InputError("pair captures need a calibration with one rig of one pair", path=calib)
+    pair = next(iter(rig.pairs.values()))
+    return pair.reference, pair.other
 
 
 def _pair_cameras(tables: dict) -> tuple[str, str]:
-    calibration = json.loads(Path(tables["pipeline"]["calib"]).read_text())
-    rig = next(iter(calibration.get("rigs", {}).values()), None)
-    if not rig or len(rig.get("pairs", {})) != 1:
-        raise InputError("needs a rig with exactly one pair for pair captures", path=tables["pipeline"]["calib"])
-    pair = next(iter(rig["pairs"].values()))
-    return pair["reference"], pair["other"]
+    return _only_pair(tables["pipeline"]["calib"])
 
 
 def _rectify(capture: Capture, work: Path, tables: dict) -> list[str]:
