@@ -51,7 +51,9 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     whole = np.floor(shifts + 1e-9)
     fractions = np.round(shifts - whole, 6)
     groups = [(float(fraction), np.flatnonzero(fractions == fraction)) for fraction in np.unique(fractions)]
-    if len(groups) == 1:  # whole-pixel labels: fill the volume directly
+    if params.shift_phases > 0 and len(groups) > params.shift_phases:
+        _phase_volume(reference, other, shifts, params.shift_phases, cost, window, cache, volume)
+    elif len(groups) == 1:  # whole-pixel labels: fill the volume directly
         fraction, _ = groups[0]
         shifted = other if fraction == 0 else shift_columns(np.asarray(other, np.float32), fraction)[0]
         cost(reference, shifted, whole.astype(np.int64), window=window, out=volume.transpose(0, 2, 1), cache=cache)
@@ -87,6 +89,42 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)
     return volume
+
+
+def _phase_volume(reference, other, shifts, phases, cost, window, cache, volume) -> None:
+    """Fill ``volume`` (H, D, W) with costs at fractional ``shifts`` from ``phases`` resamplings of ``other``.
+
+    Shift s lies between the phase samples ⌊s·P⌋/P and ⌈s·P⌉/P; its cost is their linear interpolation
+    (weights in 1/256). So each view is resampled and census-transformed P times instead of once per label:
+    with uneven baselines every label of every view has its own fraction, and that census is the cost.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ici_cli.match.costs import cost_threads, shift_columns
+
+    position = shifts * phases
+    low = np.floor(position + 1e-9).astype(np.int64)
+    upper = np.round(256 * (position - low)).astype(np.int64)  # weight of the upper sample, 0..256
+    uses: dict[int, list[tuple[int, int, int]]] = {}  # phase -> [(label, whole shift, weight)]
+    for label, (index, up) in enumerate(zip(low, upper)):
+        for sample, weight in ((index, 256 - up), (index + 1, up)):
+            if weight > 0:
+                uses.setdefault(int(sample % phases), []).append((label, int(sample // phases), int(weight)))
+    h, _, w = volume.shape
+    total = np.zeros(volume.shape, np.uint16)  # ≤ 127 · 256: fits
+
+    def planes(phase):
+        wholes = np.array(sorted({whole for _, whole, _ in uses[phase]}), np.int64)
+        shifted = other if phase == 0 else shift_columns(np.asarray(other, np.float32), phase / phases)[0]
+        out = np.empty((h, w, wholes.size), np.uint8)
+        cost(reference, shifted, wholes, window=window, out=out, cache=cache)
+        return phase, {int(v): k for k, v in enumerate(wholes)}, out
+
+    with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+        for phase, where, out in pool.map(planes, sorted(uses)):
+            for label, whole, weight in uses[phase]:
+                total[:, label, :] += out[:, :, where[whole]].astype(np.uint16) * np.uint16(weight)
+    volume[:] = ((total + 128) >> 8).astype(np.uint8)
 
 
 def box_filter_labels(volume: np.ndarray, size: int) -> None:
