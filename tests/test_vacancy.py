@@ -217,3 +217,23 @@ def test_uncalibrated_rig_with_known_lenses_is_within_five_percent():
     calibrated = ground.inverse().apply(reconstruct.calibrated_points(matches, left_cam, right_cam,
                                                                       calibration.rigs["parking"].poses["right"]))
     assert np.median(np.linalg.norm(calibrated - truth, axis=1)[ok] / np.linalg.norm(truth - camera, axis=1)[ok]) < 0.01
+
+
+def test_spaces_in_the_camera_frame_use_the_fitted_ground(tmp_path, sample_run):
+    # the same lot with its spaces given in the reference camera frame: "up" comes from RANSAC on the cloud
+    from ici_cli.io.calibration import read_calibration
+
+    S, _, _ = sample_run
+    ground = read_calibration(S / "calibration.json").rigs["parking"].frames["ground"]
+    spaces = json.loads((S / "spaces.json").read_text())
+    spaces["frame"] = "camera"
+    for space in spaces["spaces"]:
+        space["corners"] = ground.apply(np.array(space["corners"])).tolist()
+    (tmp_path / "spaces.json").write_text(json.dumps(spaces))
+    result = run("--json", "vacancy", "--spaces", tmp_path / "spaces.json", "--pair", S / "left.png", S / "right.png",
+                 "--calib", S / "calibration.json", "-o", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)["results"]
+    assert summary["status"] == json.loads((S / "ground_truth" / "occupancy.json").read_text())["status"]
+    normal = np.array(summary["ground_plane"][:3]) / np.linalg.norm(summary["ground_plane"][:3])
+    assert abs(abs(normal @ ground.R[:, 2]) - 1) < 1e-3  # the fitted plane is the true ground (z of the frame)

@@ -53,6 +53,8 @@ def _csv(decisions) -> str:
                    "triangulation) or sparse-uncalibrated (F only, upgraded by --control-points).")
 @click.option("--control-points", type=click.Path(dir_okay=False), default=None,
               help="sparse-uncalibrated: five known 3-D points (no four coplanar) with their pixels in both images.")
+@click.option("--cloud-frame", type=click.Choice(["camera", "ground"]), default="camera",
+              help="With --cloud: the frame its points are in (`ici export-pointcloud --frame ground` writes ground).")
 @click.option("--image", type=click.Path(dir_okay=False), default=None,
               help="With --cloud: the reference image for the overlay (raw, as the calibration's camera sees it).")
 @click.option("--clearance", type=float, default=None,
@@ -62,8 +64,8 @@ def _csv(decisions) -> str:
 @click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), help="Output folder.")
 @overwrite_option
 @click.pass_context
-def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstruction, control_points, image,
-            clearance, model_path, outdir, overwrite):
+def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstruction, control_points, cloud_frame,
+            image, clearance, model_path, outdir, overwrite):
     """Decide which parking spaces are vacant from the 3-D points inside each space's prism."""
     if ctx.invoked_subcommand is not None:
         return
@@ -93,6 +95,8 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
     if needs_ground and (rig is None or "ground" not in rig.frames):
         raise InputError("the spaces are in the ground frame but no calibration with a rig frame 'ground' was "
                          "given (--calib)", path=spaces_path)
+    if cloud is not None and cloud_frame == "ground" and frame != "ground":
+        raise click.UsageError("--cloud-frame ground needs spaces in the ground frame")
     if reconstruction == "sparse-uncalibrated" and frame != "ground":
         raise InputError("sparse-uncalibrated points are in the control points' frame: give the spaces in the "
                          "ground frame", path=spaces_path)
@@ -121,14 +125,15 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
                     reference_image = read_image(image)
             else:
                 points, camera_centre, reference_image = _reconstruct(pair_images, rig, calibration, reconstruction,
-                                                                      control_points, prisms, calib_path)
+                                                                      control_points, prisms, frame, calib_path)
         if not np.isfinite(points).all(axis=-1).any():
             raise ProcessingError("no 3-D point was reconstructed")
         with manifest.stage("count"):
             to_spaces = None
             if needs_ground:
                 to_spaces = rig.frames["ground"].inverse()
-                points = to_spaces.apply(points.reshape(-1, 3))
+                if not (cloud is not None and cloud_frame == "ground"):
+                    points = to_spaces.apply(points.reshape(-1, 3))
                 camera_centre = to_spaces.apply(camera_centre[None])[0]
             elif frame == "camera":
                 up, plane = _ground_normal(points.reshape(-1, 3), camera_centre)
@@ -156,6 +161,7 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
                               parameters={"reconstruction": reconstruction if pair_images else "cloud",
+                                          "cloud_frame": cloud_frame if cloud else None,
                                           "rig": rig_name, "clearance": clearance, "model": vars(model)},
                               inputs=inputs, work=work)
     res = summary["results"]
@@ -168,7 +174,7 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
     emit(ctx, summary, lines)
 
 
-def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, prisms, calib_path):
+def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, prisms, frame, calib_path):
     """Points (N, 3), camera centre (3,) in their frame, and the raw reference image."""
     import numpy as np
 
@@ -214,7 +220,7 @@ def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, 
     try:
         if reconstruction == "dense":
             corners = np.concatenate([np.vstack([p.corners, p.corners + p.up * p.height]) for p in prisms])
-            if "ground" in rig.frames:
+            if frame == "ground":
                 corners = rig.frames["ground"].apply(corners)
             low, high = reconstruct.disparity_range(reference, other, pose, corners)
             points, _ = reconstruct.dense_points(left, right, reference, other, pose, min_disparity=low,
