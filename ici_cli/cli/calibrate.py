@@ -218,8 +218,6 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     Intrinsics and distortion come from area-mode images of a board in varied poses; the transport
     from area-mode images of a board lying on the stage after known trigger counts.
     """
-    import json
-
     import numpy as np
 
     from ici_cli.calibrate.linescan import calibrate_transport
@@ -237,12 +235,9 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     if (capture_path is None) == (sensor_rows is None):
         raise click.UsageError("give either --capture or --sensor-rows")
     positions_file = Path(positions_path)
-    try:
-        document = json.loads(positions_file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError("no such positions file", path=positions_file) from None
-    except (OSError, ValueError) as exc:
-        raise InputError(f"not a readable JSON positions file ({exc})", path=positions_file) from exc
+    from ici_cli.io.documents import read_json
+
+    document = read_json(positions_file, "positions")
     positions = document.get("positions", document) if isinstance(document, dict) else None
     if not isinstance(positions, dict) or not positions:
         raise InputError('expected {"positions": {"IMAGE": TRIGGERS, ...}}', path=positions_file)
