@@ -39,7 +39,8 @@ HELP = {
     "occlusion": "Multi-view: 'sides' uses one side's views where the other side is occluded; 'none'.",
     "occlusion_margin": "Multi-view: cost units a side must beat the mean of all views by.",
     "subpixel_census": "Sub-pixel labels: census of the resampled image (exact); --no-subpixel-census takes the "
-                       "nearest whole shift's census (about 2× faster).",
+                       "nearest whole shift's census (faster; only where shifts are resampled exactly, i.e. with "
+                       "--shift-phases 0 or few fractions).",
     "shift_phases": "Sub-pixel shifts: resample each view at this many phases per px and interpolate the costs "
                     "(0 = every shift exactly; 16 is 3-4x faster on uneven multi-view baselines).",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
