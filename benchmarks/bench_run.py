@@ -53,27 +53,35 @@ def main() -> None:
         (root / "pipeline.toml").write_text(PIPELINE)
         pages = sample.captures["capture.tif"].images.shape if hasattr(sample, "captures") else None
         rows, results = [], {}
-        for executor in ("serial", "process", "dask"):
+        import os
+
+        for executor in ("serial", "serial-1", "process", "dask"):
             ws = root / f"ws_{executor}"
+            # serial-1: the serial executor with the matcher's cost threads pinned to one, the unit that the
+            # executors scale (plain serial already runs the costs in two threads)
+            env = {**os.environ, **({"ICI_THREADS": "1", "OMP_NUM_THREADS": "1"} if executor == "serial-1" else {})}
             start = time.perf_counter()
             done = subprocess.run([ICI, "-q", "run", root / "pipeline.toml", str(root / "captures" / "*"), "-o", ws,
-                                   "--executor", executor, "--workers", "2"], capture_output=True, text=True)
+                                   "--executor", executor.split("-")[0], "--workers", "2"], capture_output=True,
+                                  text=True, env=env)
             seconds = time.perf_counter() - start
             if done.returncode != 0:
                 raise RuntimeError(done.stderr)
             digests = [hashlib.sha256((ws / f"cap{i:02d}" / "match" / "disparity.tif").read_bytes()).hexdigest()
                        for i in range(args.captures)]
             results[executor] = (seconds, digests)
-        serial = results["serial"][0]
+        serial, single = results["serial"][0], results["serial-1"][0]
         for executor, (seconds, digests) in results.items():
-            rows.append([executor, 1 if executor == "serial" else 2, f"{seconds:.1f}",
-                         f"{60 * args.captures / seconds:.1f}", f"{serial / seconds:.2f}",
+            label = "serial, one cost thread" if executor == "serial-1" else executor
+            rows.append([label, 1 if executor.startswith("serial") else 2, f"{seconds:.1f}",
+                         f"{60 * args.captures / seconds:.1f}", f"{serial / seconds:.2f}", f"{single / seconds:.2f}",
                          "yes" if digests == results["serial"][1] else "NO"])
     print(f"ici run over {args.captures} simulated captures (9 views × 160 px × {pages[1] if pages else '?'} triggers, "
           "rectify → match 37 labels → export-pointcloud), whole command wall clock including start-up\n")
-    print(table(["executor", "workers", "seconds", "captures / min", "speed-up vs serial", "outputs identical"], rows))
-    speedup = serial / results["process"][0]
-    print(f"\n- process pool, 2 workers on 2 cores: {speedup:.2f}× (goal ≥ 1.6×)")
+    print(table(["executor", "workers", "seconds", "captures / min", "speed-up vs serial",
+                 "vs serial with one cost thread", "outputs identical"], rows))
+    print(f"\n- process pool, 2 workers on 2 cores: {serial / results['process'][0]:.2f}× serial, "
+          f"{single / results['process'][0]:.2f}× serial with one cost thread (goal ≥ 1.6×)")
 
 
 if __name__ == "__main__":

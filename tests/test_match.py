@@ -188,6 +188,21 @@ def test_tiled_equals_untiled_away_from_seams():
     assert same.mean() > 0.995
 
 
+def test_a_transposed_stack_is_tiled_along_its_long_axis():
+    # a line-scan stack: few columns, many triggers; matched transposed, its strips cut across the triggers
+    yy, xx = np.mgrid[0:600, 0:64].astype(np.float32)
+    truth = 1.2 + 0.4 * (yy > 300)
+    views = [_warp_pair((truth * b).T, seed=7)[1].T if b else _warp_pair(truth.T, seed=7)[0].T for b in (-2, -1, 0, 1, 2)]
+    params = MatchParameters(min_disparity=0, max_disparity=3, disparity_step=0.1, p1=8)
+    whole = match_views(views[2], [views[i] for i in (0, 1, 3, 4)], [-2, -1, 1, 2], params, transpose=True)
+    per_column = 64 * 31 * 5 + 64 * 64  # strip_rows' bytes per trigger
+    tiled = match_views(views[2], [views[i] for i in (0, 1, 3, 4)], [-2, -1, 1, 2],
+                        MatchParameters(min_disparity=0, max_disparity=3, disparity_step=0.1, p1=8,
+                                        max_memory=per_column * 200, strip_overlap=40), transpose=True)
+    assert tiled.strips >= 4 and tiled.disparity.shape == (600, 64)
+    assert np.mean(np.abs(tiled.disparity - whole.disparity) < 1e-4) > 0.99
+
+
 def test_multi_view_beats_one_pair_and_handles_fractional_baselines():
     rng_field = np.full((80, 200), 1.3, np.float32)  # 1.3 px per unit baseline
     views = {}

@@ -149,7 +149,9 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
         raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image "
                          f"({reference.shape[1]} px)")
     start = time.perf_counter()
-    result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params)
+    # a transposed stack is long along x (the triggers): cut its strips across x
+    result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params,
+                               strips_along="columns" if transpose else "rows")
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     return _transposed_back(result) if transpose else result
 

@@ -51,7 +51,8 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     whole = np.floor(shifts + 1e-9)
     fractions = np.round(shifts - whole, 6)
     groups = [(float(fraction), np.flatnonzero(fractions == fraction)) for fraction in np.unique(fractions)]
-    if params.shift_phases > 0 and len(groups) > params.shift_phases:
+    # phases pay two cost planes per label: worth it only where they save more than half the resamplings
+    if params.shift_phases > 0 and len(groups) > 2 * params.shift_phases:
         _phase_volume(reference, other, shifts, params.shift_phases, cost, window, cache, volume)
     elif len(groups) == 1:  # whole-pixel labels: fill the volume directly
         fraction, _ = groups[0]
@@ -253,29 +254,41 @@ def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameter
 
 
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                      params: MatchParameters) -> MatchResult:
-    """Match the reference against one or more views with baselines relative to the pair's unit."""
+                      params: MatchParameters, *, strips_along: str = "rows") -> MatchResult:
+    """Match the reference against one or more views with baselines relative to the pair's unit.
+
+    Images larger than the memory budget are matched in overlapping strips of rows, or of columns with
+    ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
+    columns, and strips of its rows would be all overlap.
+    """
+    axis = 1 if strips_along == "columns" else 0
     height, width = reference.shape[:2]
-    strips = strip_rows(height, width, params.labels.size, params)
+    length, across = (width, height) if axis else (height, width)
+    strips = strip_rows(length, across, params.labels.size, params)
     timings: dict = {}
     parts = []
+
+    def cut(image, start, stop):
+        return image[:, start:stop] if axis else image[start:stop]
+
     for start, stop, keep_start, keep_stop in strips:
         t = time.perf_counter()
+        reference_part = cut(reference, start, stop)
         if len(others) == 1 and baselines[0] == 1.0:
-            costs = cost_volume(reference[start:stop], others[0][start:stop], params)
+            costs = cost_volume(reference_part, cut(others[0], start, stop), params)
         else:
-            costs = multi_view_volume(reference[start:stop], [o[start:stop] for o in others], baselines, params)
+            costs = multi_view_volume(reference_part, [cut(o, start, stop) for o in others], baselines, params)
         timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
-        result = disparities_from_volume(costs, grey(reference[start:stop]), params, timings,
+        result = disparities_from_volume(costs, grey(reference_part), params, timings,
                                          left_right=len(others) == 1 and baselines[0] == 1.0)
         del costs
         inner = slice(keep_start - start, keep_stop - start)
-        parts.append(MatchResult(result.disparity[inner], result.valid[inner], result.score[inner],
-                                 result.confidence[inner]))
+        parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop)
+                                   for name in ("disparity", "valid", "score", "confidence"))))
     if len(parts) == 1:
         out = parts[0]
     else:
-        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts])
+        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=axis)
                             for name in ("disparity", "valid", "score", "confidence")))
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
