@@ -42,7 +42,8 @@ HELP = {
                        "nearest whole shift's census (faster; only where shifts are resampled exactly, i.e. with "
                        "--shift-phases 0 or few fractions).",
     "shift_phases": "Sub-pixel shifts: resample each view at this many phases per px and interpolate the costs "
-                    "(0 = every shift exactly; 16 is 3-4x faster on uneven multi-view baselines).",
+                    "(0 = every shift exactly; 16 about halves the time with uneven multi-view baselines, at some "
+                    "accuracy where the labels are much finer than 1/16 px).",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",

@@ -46,8 +46,9 @@ class MatchParameters:
     occlusion_margin: int = 8  # cost units a side must beat the mean of all views by to be used alone
     subpixel_census: bool = True  # sub-pixel labels: census of the resampled image (False: nearest whole shift)
     # resample each view at this many sub-pixel phases and interpolate the costs between them (0 = resample
-    # every fractional shift exactly; uneven multi-view baselines make that one census per label and view)
-    shift_phases: int = 16
+    # every fractional shift exactly, the default: with labels much finer than 1/phases px the piecewise-linear
+    # costs bias the sub-pixel fit, 10 µm on the ICI sweep's 25 µm labels; 16 halves the time at 50 µm labels)
+    shift_phases: int = 0
     baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip
