@@ -21,18 +21,17 @@ from ici_cli.cli.common import ListOf, choose_rig, emit, overwrite_option, run_i
 def _rectified_calibrated(match: Path, stack: str | None) -> bool:
     """Whether the matched stack was rectified with the calibration (False for `ici rectify --uncalibrated`):
     from the stack's rectified.json (--stack, or the one the match took its baselines from)."""
-    from ici_cli.io.documents import read_json
+    from ici_cli.io.capture import read_rectified_sidecar
     from ici_cli.io.manifest import read_manifest
 
-    candidates = [Path(stack).with_suffix(".json")] if stack else []
+    candidates = [Path(stack)] if stack else []
     source = ((read_manifest(match) or {}).get("parameters") or {}).get("baselines_from")
     if source:
-        candidates.append(Path(source))
-    for sidecar in candidates:
-        if sidecar.is_file():
-            data = read_json(sidecar, "rectified stack sidecar")
-            if isinstance(data, dict) and isinstance(data.get("calibrated"), bool):
-                return data["calibrated"]
+        candidates.append(Path(source).with_suffix(".tif"))
+    for candidate in candidates:
+        found = read_rectified_sidecar(candidate)
+        if found is not None and "calibrated" in found[1]:
+            return found[1]["calibrated"]
     return True
 
 

@@ -103,6 +103,7 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
             if not (folder / file).is_file():
                 raise InputError(f"has no {file}: fusion needs an `ici match` output with its score map", path=folder)
     unit = calibration.disparity_per_inverse_depth(name, names[0])
+    scales = [unit / calibration.disparity_per_inverse_depth(name, pair) for pair in names]  # into pair 1's px
     inputs = [Path(calib_path)] + [f / file for f in folders for file in ("disparity.tif", "score.tif")]
 
     def work(out, manifest):
@@ -112,11 +113,10 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
 
         with manifest.stage("read"):
             pairs, shape = [], None
-            for folder, pair in zip(folders, names):
+            for folder, pair, scale in zip(folders, names, scales):
                 rect = rig.pairs[pair].rectification
-                maps = _read_pair(folder, pair, rig.epipolar(pair),
-                                  unit / calibration.disparity_per_inverse_depth(name, pair),
-                                  bool(rect is not None and rect.transposed), shape)
+                maps = _read_pair(folder, pair, rig.epipolar(pair), scale, bool(rect is not None and rect.transposed),
+                                  shape)
                 shape = maps.disparity.shape
                 pairs.append(maps)
         with manifest.stage("fuse"):
@@ -134,7 +134,7 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
         finite = np.isfinite(fused.disparity)
         return {
             "method": method, "pairs": names,
-            "scale_to_first_pair": [round(unit / calibration.disparity_per_inverse_depth(name, p), 6) for p in names],
+            "scale_to_first_pair": [round(v, 6) for v in scales],
             "valid_percent": round(100 * float(finite.mean()), 2),
             "taken_percent": {p: round(100 * float((fused.source == i).mean()), 2) for i, p in enumerate(names)},
             "averaged_percent": round(100 * float((fused.source == len(names)).mean()), 2),

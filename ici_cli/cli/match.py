@@ -52,22 +52,13 @@ HELP = {
 
 def _stack_geometry(files: list[Path]) -> dict | None:
     """The baselines and reference view of a rectified stack from its sidecar (``rectified.json``), if any."""
-    if len(files) != 1 or files[0].suffix.lower() not in (".tif", ".tiff"):
-        return None
-    sidecar = files[0].with_suffix(".json")
-    if not sidecar.is_file():
-        return None
-    from ici_cli.errors import InputError
-    from ici_cli.io.documents import read_json
+    from ici_cli.io.capture import read_rectified_sidecar
 
-    data = read_json(sidecar, "rectified stack sidecar")
-    if not isinstance(data, dict) or "baselines" not in data:
+    found = read_rectified_sidecar(files[0]) if len(files) == 1 else None
+    if found is None or "baselines" not in found[1]:
         return None
-    values = data["baselines"]
-    if not isinstance(values, list) or not all(isinstance(v, (int, float)) for v in values) \
-            or not isinstance(data.get("reference_view"), int):
-        raise InputError("baselines / reference_view: expected numbers", path=sidecar)
-    return {"path": sidecar, "baselines": values, "reference_view": data["reference_view"]}
+    sidecar, data = found
+    return {"path": sidecar, "baselines": data["baselines"], "reference_view": data["reference_view"]}
 
 
 def _write_result(out, result) -> dict:

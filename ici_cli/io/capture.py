@@ -50,11 +50,9 @@ def read_sidecar(path: Path | str) -> dict:
     path = Path(path)
     if not path.exists():
         raise InputError("capture sidecar is missing (expected {\"sensor_rows\": [...]})", path=path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"),
-                          parse_constant=lambda name: (_ for _ in ()).throw(ValueError(name)))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise InputError(f"capture sidecar is not valid JSON ({exc})", path=path) from exc
+    from ici_cli.io.documents import read_json
+
+    data = read_json(path, "capture sidecar")
     if not isinstance(data, dict) or "sensor_rows" not in data:
         raise InputError("capture sidecar: sensor_rows: missing", path=path)
     rows = data["sensor_rows"]
@@ -67,6 +65,31 @@ def read_sidecar(path: Path | str) -> dict:
     if isinstance(offset, bool) or not isinstance(offset, int) or offset < 0:
         raise InputError("capture sidecar: column_offset: expected a whole number >= 0", path=path)
     return {"sensor_rows": [float(v) for v in rows], "column_offset": offset}
+
+
+def read_rectified_sidecar(stack: Path | str) -> tuple[Path, dict] | None:
+    """(path, contents) of the ``rectified.json`` `ici rectify` writes beside a rectified stack, or None.
+
+    Checked where present: ``baselines`` (numbers, one per view), ``reference_view`` (int), ``calibrated`` (bool).
+    """
+    from ici_cli.io.documents import read_json
+
+    stack = Path(stack)
+    if stack.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    sidecar = stack.with_suffix(".json")
+    if not sidecar.is_file():
+        return None
+    data = read_json(sidecar, "rectified stack sidecar")
+    if not isinstance(data, dict):
+        raise InputError("expected a JSON object", path=sidecar)
+    if "baselines" in data and (not isinstance(data["baselines"], list)
+                                or not all(isinstance(v, (int, float)) for v in data["baselines"])
+                                or not isinstance(data.get("reference_view"), int)):
+        raise InputError("baselines / reference_view: expected numbers", path=sidecar)
+    if "calibrated" in data and not isinstance(data["calibrated"], bool):
+        raise InputError("calibrated: expected true or false", path=sidecar)
+    return sidecar, data
 
 
 def read_capture(path: Path | str) -> LineScanCapture:

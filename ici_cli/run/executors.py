@@ -48,11 +48,6 @@ def _run(task) -> dict:
     return process_capture(pipeline, capture, workspace, force=force)
 
 
-def _pinned_run(task) -> dict:
-    pin_one_thread()
-    return _run(task)
-
-
 @register("serial")
 def serial(tasks, *, workers: int = 1, scheduler: str | None = None) -> Iterator[dict]:
     for task in tasks:

@@ -23,12 +23,12 @@ REPO = Path(__file__).resolve().parents[2]
 PAIR = REPO / "sample_data" / "stereo" / "ground_truth" / "rectified"
 
 
-def _as_other_user(tmp_path):
-    """(preexec function, folder) to run a command for which permission bits count. Root overrides them
-    (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH), so for root the child drops both from its bounding set before it
-    executes Python: it stays uid 0 but is refused what the bits refuse, as any user would be."""
+def _without_root_overrides():
+    """A preexec function for a child to which permission bits apply. Root overrides them (CAP_DAC_OVERRIDE,
+    CAP_DAC_READ_SEARCH), so for root the child drops both from its bounding set before it executes Python:
+    it stays uid 0 but is refused what the bits refuse, as any user would be."""
     if os.geteuid() != 0:
-        return None, tmp_path
+        return None
 
     def drop():
         import ctypes
@@ -38,13 +38,19 @@ def _as_other_user(tmp_path):
             if libc.prctl(24, capability, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
                 raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
 
-    return drop, tmp_path
+    return drop
 
 
-def _ici(preexec, *args):
+def _match_fails_in_one_line(folder: Path, output: Path, *needles: str) -> None:
+    """`ici match` on the pair in ``folder`` into ``output``: exit 2, one line with the needles, no output."""
     env = {**os.environ, "HOME": "/tmp"}
-    return subprocess.run([sys.executable, "-m", "ici_cli", *map(str, args)], capture_output=True, text=True,
-                          preexec_fn=preexec, env=env, cwd="/tmp")
+    result = subprocess.run([sys.executable, "-m", "ici_cli", "match", str(folder / "left.png"),
+                             str(folder / "right.png"), "-o", str(output)], capture_output=True, text=True,
+                            preexec_fn=_without_root_overrides(), env=env, cwd="/tmp")
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and all(needle in lines[0] for needle in needles), result.stderr
+    assert not output.exists()
 
 
 def _copy_pair(folder: Path) -> None:
@@ -53,33 +59,23 @@ def _copy_pair(folder: Path) -> None:
 
 
 def test_unreadable_file(tmp_path):
-    preexec, folder = _as_other_user(tmp_path)
-    _copy_pair(folder)
+    _copy_pair(tmp_path)
+    os.chmod(tmp_path / "right.png", 0o000)
     try:
-        os.chmod(folder / "right.png", 0o000)
-        result = _ici(preexec, "match", folder / "left.png", folder / "right.png", "-o", folder / "out")
-        assert result.returncode == 2, result.stderr
-        lines = result.stderr.strip().splitlines()
-        assert len(lines) == 1 and "right.png" in lines[0] and "not readable" in lines[0]
-        assert not (folder / "out").exists()
+        _match_fails_in_one_line(tmp_path, tmp_path / "out", "right.png", "not readable")
     finally:
-        os.chmod(folder / "right.png", 0o644)
+        os.chmod(tmp_path / "right.png", 0o644)
 
 
 def test_output_folder_not_writable(tmp_path):
-    preexec, folder = _as_other_user(tmp_path)
-    _copy_pair(folder)
+    _copy_pair(tmp_path)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    os.chmod(locked, 0o555)
     try:
-        locked = folder / "locked"
-        locked.mkdir()
-        os.chmod(locked, 0o555)
-        result = _ici(preexec, "match", folder / "left.png", folder / "right.png", "-o", locked / "out")
-        assert result.returncode == 2, result.stderr
-        lines = result.stderr.strip().splitlines()
-        assert len(lines) == 1 and "locked" in lines[0] and "not writable" in lines[0]
-        assert not (locked / "out").exists()
+        _match_fails_in_one_line(tmp_path, locked / "out", "locked", "not writable")
     finally:
-        os.chmod(folder / "locked", 0o755)
+        os.chmod(locked, 0o755)
 
 
 def test_disk_full_during_a_write(tmp_path, monkeypatch):
