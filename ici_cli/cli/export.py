@@ -108,9 +108,13 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                     views = read_tiff(stack)
                     if views.ndim != 3 or views.shape[1:] != disparity.shape:
                         raise InputError(f"stack is {views.shape} but the disparity is {disparity.shape}", path=stack)
-                    texture = all_in_focus(views, disparity, list(rect.baselines), rect.reference_view)
+                    from ici_cli.levels import grey_levels, on_8bit_scale
+
+                    # a 12- or 16-bit capture's texture on the 8-bit scale, as the matcher saw it
+                    texture = on_8bit_scale(all_in_focus(views, disparity, list(rect.baselines), rect.reference_view),
+                                            grey_levels([views]))
                     write_image(out.path("all_in_focus.png"), np.clip(np.round(texture), 0, 255).astype(np.uint8))
-                    colours = np.repeat((texture / 255.0)[..., None], 3, axis=2)
+                    colours = np.repeat(np.clip(texture / 255.0, 0, 1)[..., None], 3, axis=2)
                 grid = height_map(points, heights, rect.camera, spacing_mm=spacing_mm or None)
                 write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())
                 results["height_map"] = {"size": [int(grid.heights.shape[1]), int(grid.heights.shape[0])],
@@ -147,7 +151,9 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                         raise InputError(f"image is {picture.shape[1]}x{picture.shape[0]}, the points "
                                          f"{points.shape[1]}x{points.shape[0]}", path=image)
                     rgb = picture if picture.ndim == 3 else np.repeat(picture[..., None], 3, axis=2)
-                    colours = rgb.astype(np.float64) / (65535.0 if rgb.dtype == np.uint16 else 255.0)
+                    from ici_cli.levels import grey_levels, on_8bit_scale
+
+                    colours = np.clip(on_8bit_scale(rgb, grey_levels([rgb])) / 255.0, 0, 1).astype(np.float64)
                 write_map(out.path("depth.tif"), depth.astype(np.float32),
                           metadata={"units": "mm", "frame": "reference camera", "invalid": "NaN"})
         with manifest.stage("write"):

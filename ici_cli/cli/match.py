@@ -47,6 +47,8 @@ HELP = {
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",
+    "bit_depth": "Significant bits of the grey values (8 to 16); 0 = detect: uint8 is 8 bits, 16-bit files take "
+                 "the smallest of 8/10/12/14/16 bits that holds their largest value, floats in 0..1 are × 255.",
 }
 
 
@@ -79,6 +81,8 @@ def _write_result(out, result) -> dict:
         "disparity_range_px": [round(float(np.nanmin(result.disparity)), 3), round(float(np.nanmax(result.disparity)), 3)]
         if finite.any() else None,
         "strips": result.strips,
+        "bit_depth": result.grey_levels.bits if result.grey_levels else None,
+        "grey_levels": result.grey_levels.describe() if result.grey_levels else None,
         "match_timings_s": result.timings_s,
     }
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ici_cli.levels import GreyLevels, grey_levels, on_8bit_scale
+
 GIB = 1 << 30
 
 
@@ -54,6 +56,9 @@ class MatchParameters:
     strip_overlap: int = 48  # rows of context above and below each strip
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
     block_size: int = 5  # opencv backend
+    # significant bits of the stored grey values (8..16), 0 = from the images (ici_cli.levels): every
+    # grey-level constant above assumes 0..255, so deeper images are put on that scale first
+    bit_depth: int = 0
 
     @property
     def labels(self) -> np.ndarray:
@@ -72,6 +77,7 @@ class MatchResult:
     confidence: np.ndarray
     timings_s: dict = field(default_factory=dict)
     strips: int = 1
+    grey_levels: GreyLevels | None = None  # how the inputs' values were put on the 8-bit scale
 
 
 #: name -> function(reference, other, params) -> MatchResult
@@ -120,9 +126,12 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     if transpose:
         reference, other = _transpose(reference), _transpose(other)
     check_pair(reference, other, params)
+    levels = grey_levels([reference, other], bits=params.bit_depth)
+    reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
     start = time.perf_counter()
     result = BACKENDS[backend](reference, other, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
+    result.grey_levels = levels
     return _transposed_back(result) if transpose else result
 
 
@@ -149,11 +158,14 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
     if limit >= reference.shape[1]:
         raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image "
                          f"({reference.shape[1]} px)")
+    levels = grey_levels([reference, *others], bits=params.bit_depth)
+    reference, others = on_8bit_scale(reference, levels), [on_8bit_scale(o, levels) for o in others]
     start = time.perf_counter()
     # a transposed stack is long along x (the triggers): cut its strips across x
     result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params,
                                strips_along="columns" if transpose else "rows")
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
+    result.grey_levels = levels
     return _transposed_back(result) if transpose else result
 
 

@@ -83,8 +83,8 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
 
 
 def _as_uint8(image: np.ndarray) -> np.ndarray:
+    """Grey levels already on the 8-bit scale (``match_pair``) as the uint8 SGBM needs; no stretch, so
+    P1/P2 mean what they mean for an 8-bit pair."""
     if image.dtype == np.uint8:
         return image
-    image = np.asarray(image, np.float32)
-    lo, hi = float(image.min()), float(image.max())
-    return np.clip((image - lo) / max(hi - lo, 1e-12) * 255, 0, 255).astype(np.uint8)
+    return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
