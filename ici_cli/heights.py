@@ -33,13 +33,20 @@ def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification
         raise ValueError(f"the disparity map is {width} columns wide but the rectification has "
                          f"{rectification.u_virtual.size}")
     ref = rectification.reference_view
-    depth = rectification.stage_depth[None, :] - disparity * fy * camera.step_mm / rectification.unit_px
-    x = depth * ((rectification.u_virtual - cu) / f)[None, :]
-    k = np.arange(triggers, dtype=np.float64)[:, None]
-    y = depth * ((rectification.v_virtual[ref] - cv) / fy)[None, :] - k * camera.step_mm
-    virtual = np.stack([x, y, depth], axis=-1)
-    points = virtual @ rectification.rotation  # Rᵀ · p for row vectors
-    heights = camera.stage_plane.height_mm(points.reshape(-1, 3)).reshape(triggers, width)
+    depth = rectification.stage_depth[None, :] - disparity * (fy * camera.step_mm / rectification.unit_px)
+    # the virtual point is depth · (x'_j, y'_j, 1) − k·s·(0, 1, 0), linear in depth and k: rotate the two
+    # directions once per column instead of every point (Rᵀ · p for row vectors is p @ R)
+    direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
+                          np.ones(width)], axis=-1) @ rectification.rotation
+    along = -camera.step_mm * rectification.rotation[1]
+    k = np.arange(triggers, dtype=np.float64)[:, None, None]
+    # in place: NumPy's broadcast of a length-3 last axis is 8× slower than these two passes
+    points = np.empty((triggers, width, 3))
+    np.multiply(depth[..., None], direction[None], out=points)
+    points += k * along
+    plane = camera.stage_plane
+    heights = plane.distance_mm - (depth * (direction @ plane.normal)[None, :]
+                                   + k[..., 0] * float(along @ plane.normal))
     return points, heights
 
 
@@ -71,10 +78,11 @@ def height_map(points: np.ndarray, heights: np.ndarray, camera: MultiLineScanCam
     basis, origin = stage_frame(camera)
     flat = points.reshape(-1, 3)
     values = heights.reshape(-1)
-    ok = np.all(np.isfinite(flat), axis=1) & np.isfinite(values)
+    ok = np.isfinite(values) & np.isfinite(flat[:, 0]) & np.isfinite(flat[:, 1]) & np.isfinite(flat[:, 2])
     if not ok.any():
         raise ValueError("no point has a height")
-    ab = (flat[ok] - origin) @ basis[:2].T
+    # (p − origin) · basis as p · basis − origin · basis: subtracting a 3-vector from N points is slow in NumPy
+    ab = (flat @ basis[:2].T)[ok] - origin @ basis[:2].T
     a0 = np.floor(ab[:, 0].min() / spacing) * spacing
     b0 = np.floor(ab[:, 1].min() / spacing) * spacing
     column = np.round((ab[:, 0] - a0) / spacing).astype(np.int64)

@@ -38,16 +38,24 @@ def write_point_cloud(path, points: np.ndarray, colours: np.ndarray | None = Non
     number of points written; raises ValueError for an empty cloud and OSError when Open3D reports a
     failed write (it returns False instead of raising).
     """
+    from pathlib import Path
+
     from ici_cli.simulate.render import import_open3d
 
-    o3d = import_open3d()
-    points = np.asarray(points, np.float64).reshape(-1, 3)
+    points = np.asarray(points).reshape(-1, 3)
     keep = np.all(np.isfinite(points), axis=1)
     if colours is not None:
-        colours = np.asarray(colours, np.float64).reshape(-1, 3)[keep]
+        colours = np.asarray(colours).reshape(-1, 3)[keep]
     points = points[keep]
     if points.shape[0] == 0:
         raise ValueError("no valid point to write (every disparity is invalid or below the confidence threshold)")
+    if Path(path).suffix.lower() == ".ply" and not ascii and voxel_mm <= 0 and outliers is None:
+        # nothing for Open3D to do: a binary PLY straight from the arrays is 5× faster than filling Open3D's
+        # vectors point by point (a 20 000-trigger capture is 8 million points)
+        return _write_binary_ply(Path(path), points, colours)
+    o3d = import_open3d()
+    points = np.asarray(points, np.float64)
+    colours = None if colours is None else np.asarray(colours, np.float64)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     if colours is not None:
         cloud.colors = o3d.utility.Vector3dVector(np.clip(colours, 0, 1))
@@ -60,6 +68,28 @@ def write_point_cloud(path, points: np.ndarray, colours: np.ndarray | None = Non
     if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=ascii):
         raise OSError(f"Open3D could not write {path}")
     return len(cloud.points)
+
+
+def _write_binary_ply(path, points: np.ndarray, colours: np.ndarray | None) -> int:
+    """Binary little-endian PLY: float32 x, y, z in mm (0.03 µm steps at 300 mm) and uint8 RGB if given."""
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colours is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vertices = np.empty(points.shape[0], np.dtype(fields))
+    for axis, name in enumerate("xyz"):
+        vertices[name] = points[:, axis]
+    if colours is not None:
+        rgb = np.clip(np.round(np.asarray(colours, np.float32) * 255), 0, 255).astype(np.uint8)
+        for axis, name in enumerate(("red", "green", "blue")):
+            vertices[name] = rgb[:, axis]
+    kinds = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", "comment ici: points in mm",
+              f"element vertex {points.shape[0]}"]
+    header += [f"property {kinds[kind]} {name}" for name, kind in fields] + ["end_header"]
+    with open(path, "wb") as handle:
+        handle.write(("\n".join(header) + "\n").encode("ascii"))
+        vertices.tofile(handle)
+    return int(points.shape[0])
 
 
 def read_point_cloud(path) -> np.ndarray:

@@ -119,3 +119,35 @@ def test_views_of_every_depth_match_like_8_bits(tmp_path):
     assert np.nanmedian(np.abs(maps["8-bit"][inner] - truth)) < 0.1  # the 8-bit result is right
     for name, disparity in maps.items():
         assert np.mean(np.abs(disparity - maps["8-bit"])[inner] > 0.05) < 0.01, name
+S = REPO / "sample_data" / "ici"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shift", [4, 8], ids=["12-bit", "16-bit"])
+def test_line_scan_chain_with_deep_captures(tmp_path, shift):
+    """The sample capture stored as 12- and 16-bit values gives the 8-bit chain's heights (steps 0.5 … 2.5 mm
+    above the stage, ground_truth/objects.json): rectify → match --views → export → measure."""
+    capture = read_tiff(S / "capture.tif")
+    folder = tmp_path / "deep"
+    folder.mkdir()
+    write_tiff(folder / "capture.tif", capture.astype(np.uint16) << shift)
+    (folder / "capture.json").write_text((S / "capture.json").read_text())
+    objects = json.loads((S / "ground_truth" / "objects.json").read_text())["objects"]
+    heights = {}
+    for name, source in (("8", S / "capture.tif"), ("deep", folder / "capture.tif")):
+        run("rectify", source, "--calib", S / "calibration.json", "-o", tmp_path / f"r{name}")
+        summary = run("match", "--views", tmp_path / f"r{name}" / "rectified.tif", "--vertical", "--height-range-mm",
+                      "-0.5,3.0", "--height-step-um", 25, "-o", tmp_path / f"m{name}")
+        assert summary["results"]["bit_depth"] == (8 if name == "8" else 8 + shift)
+        run("export-pointcloud", tmp_path / f"m{name}", "--calib", S / "calibration.json", "--stack",
+            tmp_path / f"r{name}" / "rectified.tif", "-o", tmp_path / f"p{name}")
+        args = []
+        for s in objects["steps"]:
+            (a0, a1), (b0, b1) = s["a_range_mm"], s["b_range_mm"]
+            args += ["--roi-mm", f"step_{s['height_mm']}={a0 + 1},{b0 + 1},{a1 - 1},{b1 - 1}"]
+        regions = run("measure", tmp_path / f"p{name}" / "height_map.tif", *args)["regions"]
+        heights[name] = {r["name"]: r["median_um"] for r in regions}
+    for s in objects["steps"]:
+        key = f"step_{s['height_mm']}"
+        assert abs(heights["deep"][key] - 1000 * s["height_mm"]) <= 10.0, key  # the chain's bound (µm)
+        assert abs(heights["deep"][key] - heights["8"][key]) <= 2.0, key  # and the 8-bit chain's result

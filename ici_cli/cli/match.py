@@ -44,6 +44,11 @@ HELP = {
     "shift_phases": "Sub-pixel shifts: resample each view at this many phases per px and interpolate the costs "
                     "(0 = every shift exactly; 16 about halves the time with uneven multi-view baselines, at some "
                     "accuracy where the labels are much finer than 1/16 px).",
+    "search": "Multi-view: coarse-to-fine (SGM on labels one px of the widest view apart, then a continuous "
+              "Gauss-Newton refinement: time independent of the label step), full (every label searched), or auto "
+              "(coarse-to-fine where the labels are finer than its grid).",
+    "refine_iterations": "Coarse-to-fine: Gauss-Newton steps of the refinement.",
+    "refine_window": "Coarse-to-fine: σ in px of the Gaussian window the refinement sums the residuals over.",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",
@@ -52,15 +57,11 @@ HELP = {
 }
 
 
-def _stack_geometry(files: list[Path]) -> dict | None:
-    """The baselines and reference view of a rectified stack from its sidecar (``rectified.json``), if any."""
+def _stack_sidecar(files: list[Path]) -> tuple[Path, dict] | None:
+    """(path, contents) of a rectified stack's sidecar (``rectified.json``), if it has one."""
     from ici_cli.io.capture import read_rectified_sidecar
 
-    found = read_rectified_sidecar(files[0]) if len(files) == 1 else None
-    if found is None or "baselines" not in found[1]:
-        return None
-    sidecar, data = found
-    return {"path": sidecar, "baselines": data["baselines"], "reference_view": data["reference_view"]}
+    return read_rectified_sidecar(files[0]) if len(files) == 1 else None
 
 
 def _write_result(out, result) -> dict:
@@ -99,48 +100,95 @@ def _write_result(out, result) -> dict:
               help="Match several views along one axis instead of a pair: a multi-page TIFF, folder or glob.")
 @click.option("--reference", "reference_index", type=int, default=None,
               help="With --views: index of the reference view (default: the middle one).")
+@click.option("--height-range-mm", type=str, default=None,
+              help="With --views on a rectified line-scan stack: the heights above the stage to search, "
+                   "H0,H1 in mm (instead of --min/--max-disparity; from the stack's rectified.json).")
+@click.option("--height-step-um", type=float, default=None,
+              help="With --height-range-mm: the label step in µm of height (default 25; the coarse-to-fine "
+                   "search refines continuously, so it sets the full search's labels).")
 @click.option("--baselines", type=str, default=None,
               help="With --views: comma-separated baseline of every view, or 'regular' (view i at i − reference). "
                    "Default: the stack's own, from the rectified.json `ici rectify` writes beside it, else regular.")
 @overwrite_option
 @click.pass_context
-def match(ctx: click.Context, left, right, outdir, backend, vertical, views, reference_index, baselines, overwrite,
-          **values) -> None:
+def match(ctx: click.Context, left, right, outdir, backend, vertical, views, reference_index, height_range_mm,
+          height_step_um, baselines, overwrite, **values) -> None:
     """Compute the disparity of LEFT (reference) against RIGHT, both rectified.
 
     Or, with --views STACK, of the reference view of a stack against all its other views: the cost of
-    a disparity is the mean of the views' costs at disparity × baseline (sub-pixel shifts interpolated),
-    then SGM on the mean. Disparities are in px of the unit baseline.
+    a disparity is the mean of the views' costs at disparity × baseline, then SGM on the mean.
+    Disparities are in px of the unit baseline. With labels finer than one px of the widest view, the
+    search is coarse to fine (Blaschitz et al.'s inline computational imaging chain): SGM on labels
+    one px of the widest view apart, then a continuous refinement of every pixel (--search full
+    searches every label instead).
+
+    \b
+    Examples:
+      ici match left.png right.png --max-disparity 63 -o out/match
+      ici match --views out/rectified/rectified.tif --vertical --height-range-mm -0.5,3 -o out/heights
     """
     from ici_cli.errors import InputError
     from ici_cli.io.images import read_image, read_stack
     from ici_cli.match import match_pair, match_views
 
-    params = MatchParameters(**values)
-    parameters = {"backend": backend, "vertical": vertical, **values}
+    parameters = {"backend": backend, "vertical": vertical}
+    geometry = None
     if views is None:
         if not (left and right):
             raise click.UsageError("give LEFT and RIGHT, or --views STACK")
+        if height_range_mm or height_step_um:
+            raise click.UsageError("--height-range-mm / --height-step-um need --views on a rectified line-scan stack")
         inputs = [Path(left), Path(right)]
     else:
         if left or right:
             raise click.UsageError("give either LEFT and RIGHT or --views STACK, not both")
         if backend != "numpy":
             raise click.UsageError("--views is matched by the numpy backend only")
-        from ici_cli.io.images import expand_inputs
+        from ici_cli.io.images import expand_inputs, read_stack_shape
+        from ici_cli.match.stacks import disparity_range_for_heights, stack_geometry
 
         inputs = expand_inputs(views)
-        geometry = _stack_geometry(inputs) if baselines is None else None
-        if geometry is not None:
+        found = _stack_sidecar(inputs)
+        sidecar = found[1] if found else None
+        offsets = None
+        if baselines not in (None, "regular"):
+            try:
+                offsets = [float(v) for v in baselines.split(",")]
+            except ValueError:
+                raise InputError(f"--baselines {baselines!r} is not a list of numbers") from None
+        elif baselines is None and found is not None and "baselines" in sidecar:
             # a rectified line-scan stack knows its views' baselines; with a skewed transport they are not
             # regular (up to 2 % off at 5°) and regular ones would scale every height by that much
-            inputs.append(geometry["path"])
-            baselines = ",".join(repr(float(b)) for b in geometry["baselines"])
-            if reference_index is None:
-                reference_index = int(geometry["reference_view"])
-            parameters["baselines_from"] = str(geometry["path"])
-        if baselines == "regular":
-            baselines = None
+            inputs.append(found[0])
+            parameters["baselines_from"] = str(found[0])
+        try:
+            geometry = stack_geometry(read_stack_shape(views)[0], sidecar if baselines is None else None,
+                                      offsets=offsets, reference_view=reference_index)
+        except ValueError as exc:
+            raise InputError(str(exc), path=views) from exc
+        if height_range_mm or height_step_um:
+            if _given(ctx, "min_disparity", "max_disparity", "disparity_step"):
+                raise click.UsageError("give heights (--height-range-mm, --height-step-um) or disparities "
+                                       "(--min/--max-disparity, --disparity-step), not both")
+            try:
+                heights = tuple(float(v) for v in (height_range_mm or "").split(","))
+                if len(heights) != 2:
+                    raise ValueError
+            except ValueError:
+                raise click.BadParameter(f"{height_range_mm!r}: expected H0,H1 in mm",
+                                         param_hint="--height-range-mm") from None
+            if found is None:
+                raise InputError("--height-range-mm needs the rectified.json `ici rectify` writes beside the stack",
+                                 path=views)
+            try:
+                low, high, step = disparity_range_for_heights(geometry, heights, height_step_um or 25.0)
+            except ValueError as exc:
+                raise InputError(str(exc), path=found[0]) from exc
+            values.update(min_disparity=round(low, 6), max_disparity=round(high, 6), disparity_step=round(step, 7))
+            parameters.update(height_range_mm=list(heights), height_step_um=height_step_um or 25.0)
+        parameters.update(reference_view=geometry.reference_view, view_baselines=list(geometry.offsets))
+    params = MatchParameters(**values)
+    parameters.update(values)
 
     def work(out, manifest):
         with manifest.stage("read"):
@@ -156,27 +204,13 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                 except ValueError as exc:
                     raise InputError(str(exc), path=f"{left}, {right}") from exc
             else:
-                n = stack.shape[0]
-                ref = n // 2 if reference_index is None else reference_index
-                if not 0 <= ref < n:
-                    raise InputError(f"--reference {ref} is outside the stack of {n} views", path=views)
-                if baselines is None:
-                    offsets = [float(i - ref) for i in range(n)]
-                else:
-                    try:
-                        offsets = [float(v) for v in baselines.split(",")]
-                    except ValueError:
-                        raise InputError(f"--baselines {baselines!r} is not a list of numbers") from None
-                    if len(offsets) != n:
-                        raise InputError(f"--baselines names {len(offsets)} views but the stack has {n}", path=views)
-                others = [stack[i] for i in range(n) if i != ref]
-                others_baselines = [offsets[i] - offsets[ref] for i in range(n) if i != ref]
+                if stack.shape[0] != len(geometry.offsets):
+                    raise InputError(f"holds {stack.shape[0]} views, its headers {len(geometry.offsets)}", path=views)
+                reference_view, others = geometry.split(stack)
                 try:
-                    result = match_views(stack[ref], others, others_baselines, params, transpose=vertical)
+                    result = match_views(reference_view, others, geometry.baselines, params, transpose=vertical)
                 except ValueError as exc:
                     raise InputError(str(exc), path=views) from exc
-                parameters["reference_view"] = ref
-                parameters["view_baselines"] = offsets
         with manifest.stage("write"):
             return _write_result(out, result)
 
@@ -190,6 +224,11 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                  f"{results['valid_percent']} % valid before filling, disparity {results['disparity_range_px']} px, "
                  f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
+
+
+def _given(ctx: click.Context, *names: str) -> bool:
+    """Whether any of the options was set by the user (command line, environment or config), not defaulted."""
+    return any(ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT) for name in names)
 
 
 # the matcher's own options, generated from MatchParameters (before --overwrite in --help)

@@ -51,6 +51,12 @@ class MatchParameters:
     # every fractional shift exactly, the default: with labels much finer than 1/phases px the piecewise-linear
     # costs bias the sub-pixel fit, 10 µm on the ICI sweep's 25 µm labels; 16 halves the time at 50 µm labels)
     shift_phases: int = 0
+    # multi-view: "coarse-to-fine" = SGM on labels one px of the widest view apart, then a continuous
+    # refinement (ici_cli.match.coarse_to_fine); "full" = every label of the range searched; "auto" = the
+    # former where the labels are finer than its grid
+    search: str = "auto"
+    refine_iterations: int = 3  # coarse-to-fine: Gauss-Newton steps of the refinement
+    refine_window: float = 2.0  # coarse-to-fine: σ (px) of the window the refinement sums residuals over
     baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip

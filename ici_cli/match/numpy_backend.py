@@ -28,8 +28,11 @@ BYTES_PER_CELL = 5
 
 
 def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameters, *,
-                baseline: float = 1.0, cache: dict | None = None) -> np.ndarray:
+                baseline: float = 1.0, cache: dict | None = None, whole_shifts: bool = False) -> np.ndarray:
     """The (H, D, W) uint8 cost volume of the pair for the parameters' labels × ``baseline``.
+
+    ``whole_shifts``: every shift rounded to the nearest whole pixel (the coarse search: each view's
+    census once, no resampling).
 
     Shifts are grouped by their fractional part f: the other image is resampled once at x − f
     (linear interpolation) and every shift of the group is then a whole-pixel shift of that image.
@@ -45,6 +48,8 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     cost = COSTS[params.cost]
     window = tuple(params.census_window)
     shifts = params.labels * baseline
+    if whole_shifts:
+        shifts = np.round(shifts)
     h, w = reference.shape[:2]
     volume = np.empty((h, shifts.size, w), np.uint8)
     cache = {} if cache is None else cache  # the reference's census is shared by every group below
@@ -186,9 +191,12 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
     return MatchResult(disparity.astype(np.float32), valid, score, confidence.astype(np.float32))
 
 
-def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) -> list[tuple[int, int, int, int]]:
-    """(start, stop, keep_start, keep_stop) rows of each strip so that one strip's volumes fit."""
-    per_row = width * n_labels * BYTES_PER_CELL + width * 64  # volumes + census bits and maps
+def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters, *,
+               extra_per_px: int = 0) -> list[tuple[int, int, int, int]]:
+    """(start, stop, keep_start, keep_stop) rows of each strip so that one strip's volumes fit.
+
+    ``extra_per_px``: bytes per pixel needed besides the volumes (the continuous refinement's images)."""
+    per_row = width * (n_labels * BYTES_PER_CELL + 64 + extra_per_px)  # volumes + census bits and maps
     rows = int(params.max_memory // per_row)
     if rows >= height:
         return [(0, height, 0, height)]
@@ -204,7 +212,7 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters) 
     return strips
 
 
-def _mean_volume(reference, others, baselines, params, cache) -> np.ndarray:
+def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False) -> np.ndarray:
     """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight.
 
     Weights are quantised to 1/16 of the largest so the sum stays in uint16 integer arithmetic
@@ -214,7 +222,7 @@ def _mean_volume(reference, others, baselines, params, cache) -> np.ndarray:
     steps = np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
     total = None
     for other, baseline, weight in zip(others, baselines, steps):
-        volume = cost_volume(reference, other, params, baseline=baseline, cache=cache)
+        volume = cost_volume(reference, other, params, baseline=baseline, cache=cache, whole_shifts=whole_shifts)
         if total is None:
             total = volume.astype(np.uint16) * weight
         else:
@@ -225,7 +233,7 @@ def _mean_volume(reference, others, baselines, params, cache) -> np.ndarray:
 
 
 def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                      params: MatchParameters) -> np.ndarray:
+                      params: MatchParameters, *, whole_shifts: bool = False) -> np.ndarray:
     """Mean over the views of each view's cost at disparity × its baseline, (H, D, W) uint8.
 
     With views on both sides of the reference and ``params.occlusion == "sides"``, the cost is the
@@ -236,16 +244,17 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
     positive = [i for i, b in enumerate(baselines) if b > 0]
     cache: dict = {}
     if params.occlusion == "sides" and negative and positive:
-        left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params, cache)
+        left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params, cache,
+                            whole_shifts)
         right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params,
-                             cache)
+                             cache, whole_shifts)
         both = ((left.astype(np.uint16) * len(negative) + right.astype(np.uint16) * len(positive))
                 // (len(negative) + len(positive))).astype(np.uint8)
         np.minimum(left, right, out=left)
         side = np.minimum(left, np.uint8(255 - params.occlusion_margin)) + np.uint8(params.occlusion_margin)
         np.minimum(both, side, out=both)
         return both
-    return _mean_volume(reference, others, baselines, params, cache)
+    return _mean_volume(reference, others, baselines, params, cache, whole_shifts)
 
 
 @register_backend("numpy")
@@ -261,10 +270,17 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
     columns, and strips of its rows would be all overlap.
     """
+    from ici_cli.match.coarse_to_fine import coarse_parameters, uses_coarse_to_fine
+
     axis = 1 if strips_along == "columns" else 0
     height, width = reference.shape[:2]
     length, across = (width, height) if axis else (height, width)
-    strips = strip_rows(length, across, params.labels.size, params)
+    pair = len(others) == 1 and baselines[0] == 1.0
+    fine = not pair and uses_coarse_to_fine(params, baselines)
+    search = coarse_parameters(params, baselines) if fine else params
+    # the refinement holds each view as values + gradient and two views' terms at a time (float32)
+    strips = strip_rows(length, across, search.labels.size, params,
+                        extra_per_px=(8 * len(others) + 64) if fine else 0)
     timings: dict = {}
     parts = []
 
@@ -274,14 +290,18 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     for start, stop, keep_start, keep_stop in strips:
         t = time.perf_counter()
         reference_part = cut(reference, start, stop)
-        if len(others) == 1 and baselines[0] == 1.0:
-            costs = cost_volume(reference_part, cut(others[0], start, stop), params)
+        others_part = [cut(o, start, stop) for o in others]
+        if pair:
+            costs = cost_volume(reference_part, others_part[0], params)
         else:
-            costs = multi_view_volume(reference_part, [cut(o, start, stop) for o in others], baselines, params)
+            costs = multi_view_volume(reference_part, others_part, baselines, search, whole_shifts=fine)
         timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
-        result = disparities_from_volume(costs, grey(reference_part), params, timings,
-                                         left_right=len(others) == 1 and baselines[0] == 1.0)
+        result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair)
         del costs
+        if fine:
+            t = time.perf_counter()
+            result.disparity = _refined(reference_part, others_part, baselines, result, params)
+            timings["refine_continuous"] = timings.get("refine_continuous", 0.0) + time.perf_counter() - t
         inner = slice(keep_start - start, keep_stop - start)
         parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop)
                                    for name in ("disparity", "valid", "score", "confidence"))))
@@ -293,3 +313,21 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out
+
+
+def _refined(reference, others, baselines, coarse: MatchResult, params: MatchParameters) -> np.ndarray:
+    """The coarse result's (filled) disparity refined continuously, then the final filters of ``params``."""
+    from ici_cli.match.coarse_to_fine import refine
+
+    start = coarse.disparity
+    if not np.isfinite(start).all():  # nothing valid to fill from: start in the middle of the range
+        start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
+    disparity, _ = refine(reference, others, baselines, start, low=params.min_disparity,
+                          high=params.max_disparity, iterations=params.refine_iterations,
+                          window_sigma=params.refine_window, occlusion=params.occlusion)
+    disparity = median_filter(disparity, params.median)
+    if params.denoise == "weighted_median":
+        disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)
+    if not params.fill:
+        disparity = np.where(coarse.valid, disparity, np.nan)
+    return disparity.astype(np.float32)

@@ -1,0 +1,211 @@
+"""Coarse-to-fine multi-view matching, the design of the AIT Inline Computational Imaging chain (Blaschitz
+et al.): discrete multi-view matching with depth regularisation on a coarse label grid, then a continuous
+refinement of every pixel around its coarse label.
+
+* **Coarse:** labels one pixel of the widest view's shift apart. Each view's census is computed once and
+  shifted by whole pixels (the nearest whole shift for narrower views), so no image is resampled per
+  label; SGM regularises the coarse volume. Its cost and time do not depend on the precision asked.
+* **Fine:** Gauss–Newton (Lucas–Kanade) on the multi-view photometric residual of locally normalised
+  images (zero mean, unit contrast in a Gaussian window, so a gain or offset between views cancels),
+  summed over a Gaussian window, with the views on each side of the reference kept apart: where one side
+  fits much worse (an occlusion, a highlight) only the other side's views are used. Every view's
+  linearised residual is weighted by its baseline², so a wide view pins the disparity finer.
+
+Disparities are in px of the unit baseline: view k sees the reference pixel x at x − d·b_k (same row).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from ici_cli.match import MatchParameters
+from ici_cli.match.costs import cost_threads
+
+#: local contrast floor of the normalised images, grey levels: below it noise is not amplified
+CONTRAST_FLOOR = 2.0
+#: a side of the views is used alone where its mean residual is below this fraction of the other side's
+SIDE_RATIO = 0.5
+
+
+def coarse_parameters(params: MatchParameters, baselines: list[float]) -> MatchParameters:
+    """The coarse search's parameters: labels one px of the widest view apart, covering the asked range
+    with one label to spare on each side; P1/P2 as given (they are per label step)."""
+    step = 1.0 / max(abs(b) for b in baselines)
+    low = (np.floor(params.min_disparity / step) - 1) * step
+    high = (np.ceil(params.max_disparity / step) + 1) * step
+    return dataclasses.replace(params, min_disparity=float(low), max_disparity=float(high), disparity_step=step,
+                               median=3, denoise="none", fill=True)
+
+
+def uses_coarse_to_fine(params: MatchParameters, baselines: list[float]) -> bool:
+    """Whether ``params.search`` asks for the coarse-to-fine search for these views."""
+    if params.search not in ("auto", "full", "coarse-to-fine"):
+        raise ValueError(f"unknown search {params.search!r} (known: auto, full, coarse-to-fine)")
+    if params.search == "auto":
+        # worth it where the labels are finer than the coarse grid (sub-pixel light-field and line-scan labels)
+        return params.disparity_step < 1.0 / max(abs(b) for b in baselines) - 1e-12
+    return params.search == "coarse-to-fine"
+
+
+def normalised(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Zero-mean, unit-contrast grey image in a Gaussian window of ``sigma`` px (float32, same shape)."""
+    import cv2
+
+    from ici_cli.match.costs import grey
+
+    g = grey(image)
+    centred = g - cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    contrast = cv2.GaussianBlur(centred * centred, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    return centred / np.sqrt(contrast + CONTRAST_FLOOR ** 2)
+
+
+#: the cubic B-spline's interpolation prefilter, √3·z^|k| with z = √3 − 2, truncated where |z|^k < 1e-4
+_POLE = np.sqrt(3.0) - 2.0
+_PREFILTER = (np.sqrt(3.0) * _POLE ** np.abs(np.arange(-7, 8))).astype(np.float32)
+
+
+def _spline_rows(image: np.ndarray) -> np.ndarray:
+    """The cubic B-spline coefficients of every row (so that the spline interpolates the samples), with one
+    column replicated on the left and two on the right, flattened row-major: the four taps of any column
+    0..W−1 then lie inside their own row."""
+    import cv2
+
+    coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
+                                borderType=cv2.BORDER_REFLECT)
+    return cv2.copyMakeBorder(coefficients, 0, 0, 1, 2, cv2.BORDER_REPLICATE).reshape(-1)
+
+
+def _spline_sample(flat: np.ndarray, row_starts: np.ndarray, x: np.ndarray, width: int):
+    """Values and x-derivatives of an image (``_spline_rows``) at columns ``x`` (H, W) of each row.
+
+    Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
+    (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
+    pixels. Columns outside 0..W−1 take the nearest edge's taps."""
+    x0 = np.clip(np.floor(x), 0, width - 1)
+    t = x - x0
+    index = row_starts + x0.astype(np.int32)  # of tap x0 − 1 in the padded row
+    s = 1.0 - t
+    t2 = t * t
+    # the B-spline's four weights at x0 − 1 … x0 + 2 and their derivatives in t
+    weights = (s * s * s / 6.0, (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
+               t2 * t / 6.0)
+    slopes = (-0.5 * s * s, 1.5 * t2 - 2.0 * t, -1.5 * t2 + t + 0.5, 0.5 * t2)
+    value = np.zeros(x.shape, np.float32)
+    slope = np.zeros(x.shape, np.float32)
+    for tap, (weight, dweight) in enumerate(zip(weights, slopes)):
+        sample = np.take(flat[tap:], index)
+        value += weight * sample
+        slope += dweight * sample
+    return value, slope
+
+
+#: columns per tile of the refinement: its two dozen float32 maps then stay in the processor's cache
+TILE_PIXELS = 1 << 16
+
+
+def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
+           *, low: float, high: float, iterations: int = 3, window_sigma: float = 2.0,
+           normalise_sigma: float = 3.0, occlusion: str = "sides") -> tuple[np.ndarray, np.ndarray]:
+    """Continuous refinement of ``disparity`` (H, W) px by Gauss–Newton on the views' residuals.
+
+    Parameters
+    ----------
+    reference, others : ndarray, shape (H, W) or (H, W, 3)
+        Grey levels on the 8-bit scale; view k sees the reference pixel x at x − d·baselines[k].
+    disparity : ndarray, shape (H, W)
+        Start (the coarse result, finite everywhere).
+    low, high : float
+        The disparity range (px): refined values are kept inside it.
+    iterations, window_sigma, normalise_sigma
+        Gauss–Newton steps; σ (px) of the window the residuals are summed over and of the normalisation.
+    occlusion : {"sides", "none"}
+        "sides": where the views on one side of the reference fit much worse, use the other side's alone.
+
+    Returns
+    -------
+    disparity : ndarray (H, W) float32, and ``residual`` (H, W) float32, the mean squared normalised
+    residual of the views used (0 = perfect; about 2 for unrelated images).
+
+    The image is refined in tiles of columns with a margin that holds the largest shift and the windows'
+    support, each tile in one thread: the result is the same for any number of threads and tile order.
+    """
+    from ici_cli.match.costs import grey
+
+    h, w = disparity.shape
+    reference = grey(reference)
+    others = [grey(o) for o in others]
+    sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
+    if occlusion != "sides" or not (sides[0] and sides[1]):
+        sides = [list(range(len(baselines)))]
+    widest = max(abs(b) for b in baselines)
+    margin = int(np.ceil(max(abs(low), abs(high)) * widest)) + 3 + int(np.ceil(3 * normalise_sigma + 3 * window_sigma))
+    width = max(64, TILE_PIXELS // max(h, 1))
+    tiles = [(x0, min(x0 + width, w)) for x0 in range(0, w, width)]
+    out = np.empty((h, w), np.float32)
+    residual = np.empty((h, w), np.float32)
+
+    def run(tile):
+        x0, x1 = tile
+        a, b = max(0, x0 - margin), min(w, x1 + margin)
+        d, r = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
+                            sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
+                            window_sigma=window_sigma, normalise_sigma=normalise_sigma)
+        out[:, x0:x1] = d[:, x0 - a: x1 - a]
+        residual[:, x0:x1] = r[:, x0 - a: x1 - a]
+
+    with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+        list(pool.map(run, tiles))
+    return out, residual
+
+
+def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
+                 iterations, window_sigma, normalise_sigma):
+    """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide."""
+    import cv2
+
+    h, w = disparity.shape
+    ref = normalised(reference, normalise_sigma)
+    flat_views = [_spline_rows(normalised(o, normalise_sigma)) for o in others]
+    row_starts = (np.arange(h, dtype=np.int32) * (w + 3))[:, None]
+    local = np.arange(w, dtype=np.float32)[None, :]
+    d = np.ascontiguousarray(disparity, np.float32).copy()
+    widest = max(abs(b) for b in baselines)
+    residual = np.zeros((h, w), np.float32)
+    side_of = {k: i for i, side in enumerate(sides) for k in side}
+
+    def blur(a):
+        return cv2.GaussianBlur(a, (0, 0), window_sigma, borderType=cv2.BORDER_REFLECT)
+
+    for _ in range(iterations):
+        totals = [[np.zeros((h, w), np.float32) for _ in range(4)] for _ in sides]
+        for k, b in enumerate(baselines):
+            x = local - d * np.float32(b)  # the view's column, in this tile
+            value, slope = _spline_sample(flat_views[k], row_starts, x, w)
+            x += np.float32(first_column)  # … and in the image: the view sees nothing outside it
+            inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
+            r = (value - ref) * inside
+            # J = ∂r/∂d = −b · ∂I_k/∂x at x − d·b: the exact derivative of the interpolated residual
+            j = slope * (-np.float32(b)) * inside
+            jj, jr, rr, n = totals[side_of[k]]
+            jj += j * j
+            jr += j * r
+            rr += r * r
+            n += inside
+        sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n in totals]
+        jj, jr, rr = sums[0]
+        if len(sums) == 2:
+            (jj1, jr1, rr1), (jj2, jr2, rr2) = sums
+            only1, only2 = rr1 < SIDE_RATIO * rr2, rr2 < SIDE_RATIO * rr1
+            jj = np.where(only1, jj1, np.where(only2, jj2, jj1 + jj2))
+            jr = np.where(only1, jr1, np.where(only2, jr2, jr1 + jr2))
+            rr = np.where(only1, rr1, np.where(only2, rr2, 0.5 * (rr1 + rr2)))
+        # a Gauss-Newton step, damped where the window has no gradient along the shifts and limited to
+        # half a pixel of the widest view per step (the linearisation holds about that far)
+        step = -jr / (jj + 1e-3 * widest * widest)
+        d += np.clip(step, -0.5 / widest, 0.5 / widest)
+        np.clip(d, low, high, out=d)
+        residual = rr
+    return d, residual.astype(np.float32)

@@ -1,0 +1,184 @@
+"""The coarse-to-fine multi-view search (SGM on a coarse grid, then a continuous Gauss-Newton refinement):
+against known sub-pixel disparities, against the full search on the line-scan sample's heights, strips,
+threads, the label step, and heights in the user's units."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ici_cli.cli.main import cli
+from ici_cli.io.images import read_tiff, write_tiff
+from ici_cli.match import MatchParameters, match_views
+from ici_cli.match.coarse_to_fine import coarse_parameters, uses_coarse_to_fine
+from ici_cli.match.stacks import disparity_range_for_heights, stack_geometry
+
+from conftest import REPO
+
+S = REPO / "sample_data" / "ici"
+
+
+def _texture(shape, seed):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.random(shape).astype(np.float32) * 255, (0, 0), 1.3)
+    return np.clip((noise - noise.mean()) * 4 + 128, 0, 255).astype(np.float32)
+
+
+def _views(disparity, baselines, seed=0, noise=0.5, gains=None):
+    """Views of one texture: view k at (y, x_v) shows the reference pixel x_r with x_v = x_r − d(y, x_r)·b_k
+    (solved by fixed-point iteration; d varies slowly), resampled and rounded to 8 bits like a camera."""
+    import cv2
+
+    h, w = disparity.shape
+    pad = 32
+    texture = _texture((h, w + 2 * pad), seed)
+    rng = np.random.default_rng(seed + 1)
+    ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
+    views = []
+    for k, b in enumerate(baselines):
+        xv = np.repeat(np.arange(w, dtype=np.float32)[None, :], h, 0)
+        xr = xv.copy()
+        for _ in range(30):
+            d = cv2.remap(disparity.astype(np.float32), xr, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            xr = xv + d * b
+        # Lanczos: OpenCV's cubic remap blurs each fraction of a shift differently, a bias of the rendering itself
+        view = cv2.remap(texture, xr + pad, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REFLECT)
+        gain = 1.0 if gains is None else gains[k]
+        views.append(np.clip(np.round(view * gain + rng.normal(0, noise, view.shape)), 0, 255).astype(np.uint8))
+    return views
+
+
+def test_the_coarse_grid_is_one_pixel_of_the_widest_view():
+    params = MatchParameters(min_disparity=-0.2, max_disparity=1.2, disparity_step=0.01)
+    coarse = coarse_parameters(params, [-4.0, -2.0, 2.0, 4.0])
+    assert coarse.disparity_step == pytest.approx(0.25)
+    assert coarse.min_disparity <= -0.2 - 0.25 + 1e-9 and coarse.max_disparity >= 1.2 + 0.25 - 1e-9
+    assert uses_coarse_to_fine(params, [-4.0, 4.0])
+    assert not uses_coarse_to_fine(MatchParameters(disparity_step=1.0), [-1.0, 1.0])  # nothing finer to find
+    with pytest.raises(ValueError, match="unknown search"):
+        uses_coarse_to_fine(MatchParameters(search="fast"), [1.0])
+
+
+def test_slanted_plane_is_recovered_without_pixel_locking():
+    """A plane whose disparity sweeps 0.3 … 2.7 px (every fraction) seen by 9 views of a row."""
+    h, w = 96, 240
+    truth = np.repeat(np.linspace(0.3, 2.7, w, dtype=np.float32)[None, :], h, 0)
+    baselines = [-4, -3, -2, -1, 0, 1, 2, 3, 4]
+    views = _views(truth, baselines)
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02)
+    result = match_views(views[4], views[:4] + views[5:], [-4, -3, -2, -1, 1, 2, 3, 4], params)
+    inner = np.s_[12:-12, 40:-40]
+    error = (result.disparity - truth)[inner]
+    # a continuous refinement has no preferred fraction: mean |error| well below the label step and no
+    # correlation with the fractional part of the widest view's shift (the bounds the matcher's sub-pixel
+    # targets set for pairs: mean |error| ≤ 0.10 px, |corr| < 0.2; here in px of the unit baseline)
+    assert np.mean(np.abs(error)) < 0.01
+    fraction = np.mod(truth[inner] * 4, 1.0)
+    assert abs(np.corrcoef(error.ravel(), fraction.ravel())[0, 1]) < 0.2
+
+
+def test_a_gain_between_views_does_not_bias_the_refinement():
+    """Views 20 % brighter or darker than the reference (exposure, lighting angle): the local normalisation
+    cancels a gain, so the disparity stays what it is with equal views."""
+    h, w = 80, 200
+    truth = np.full((h, w), 1.37, np.float32)
+    baselines = [-2, -1, 0, 1, 2]
+    gains = [0.8, 1.2, 1.0, 0.85, 1.15]
+    views = _views(truth, baselines, gains=gains)
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02)
+    result = match_views(views[2], views[:2] + views[3:], [-2, -1, 1, 2], params)
+    assert np.median(np.abs(result.disparity - truth)[10:-10, 20:-20]) < 0.01
+
+
+def test_results_do_not_depend_on_the_number_of_threads(monkeypatch):
+    truth = np.repeat(np.linspace(0.5, 2.0, 180, dtype=np.float32)[None, :], 70, 0)
+    views = _views(truth, [-2, -1, 0, 1, 2], seed=4)
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02)
+    maps = []
+    for threads in ("1", "2"):
+        monkeypatch.setenv("ICI_THREADS", threads)
+        maps.append(match_views(views[2], views[:2] + views[3:], [-2, -1, 1, 2], params).disparity)
+    assert np.array_equal(maps[0], maps[1])
+
+
+@pytest.fixture(scope="module")
+def sample_stack(tmp_path_factory):
+    work = tmp_path_factory.mktemp("c2f")
+    result = CliRunner().invoke(cli, ["rectify", str(S / "capture.tif"), "--calib", str(S / "calibration.json"),
+                                      "-o", str(work / "rectified")])
+    assert result.exit_code == 0, result.output
+    return work / "rectified" / "rectified.tif"
+
+
+def _sample_match(stack, **options):
+    stack_views = read_tiff(stack)
+    sidecar = json.loads(stack.with_suffix(".json").read_text())
+    geometry = stack_geometry(stack_views.shape[0], sidecar)
+    low, high, step = disparity_range_for_heights(geometry, (-0.5, 3.0), options.pop("step_um", 25.0))
+    params = MatchParameters(min_disparity=low, max_disparity=high, disparity_step=step, **options)
+    reference, others = geometry.split(stack_views)
+    result = match_views(reference, others, geometry.baselines, params, transpose=True)
+    return result, np.asarray(geometry.height_per_disparity_mm)
+
+
+@pytest.mark.slow
+def test_strips_do_not_step_at_their_seams(sample_stack):
+    """The sample in strips of a few hundred triggers (a small --max-memory) against one piece: the heights
+    agree at and between the seams (within 1 µm in the median, 5 µm at the 99th percentile)."""
+    whole, per = _sample_match(sample_stack)
+    strips, _ = _sample_match(sample_stack, max_memory=48 << 20)
+    assert strips.strips > 2
+    difference_um = np.abs(whole.disparity - strips.disparity) * per[None, :] * 1000  # (T, W) maps; per column
+    assert np.median(difference_um) <= 1.0
+    assert np.percentile(difference_um, 99) <= 5.0
+
+
+@pytest.mark.slow
+def test_the_label_step_does_not_change_the_heights(sample_stack):
+    """10 µm and 25 µm labels: the coarse grid is the same, so are the heights (to 0.5 µm in the median)."""
+    fine, per = _sample_match(sample_stack, step_um=10.0)
+    coarse, _ = _sample_match(sample_stack, step_um=25.0)
+    assert np.median(np.abs(fine.disparity - coarse.disparity) * per[None, :] * 1000) <= 0.5
+
+
+def test_heights_in_mm_become_the_stacks_disparities(tmp_path, sample_stack):
+    sidecar = json.loads(sample_stack.with_suffix(".json").read_text())
+    per = np.asarray(sidecar["height_per_disparity_mm"])
+    result = CliRunner().invoke(cli, ["--json", "match", "--views", str(sample_stack), "--vertical",
+                                      "--height-range-mm", "-0.5,3", "--height-step-um", "25",
+                                      "--max-memory", str(64 << 20), "-o", str(tmp_path / "m")])
+    assert result.exit_code == 0, result.output
+    parameters = json.loads((tmp_path / "m" / "manifest.json").read_text())["parameters"]
+    values = {k: v["value"] if isinstance(v, dict) else v for k, v in parameters.items()}
+    # the range holds -0.5 … 3 mm in every column, in labels of at most 25 µm of height
+    assert values["min_disparity"] <= -0.5 / per.max() + 1e-6 and values["max_disparity"] >= 3.0 / per.min() - 1e-6
+    assert values["disparity_step"] * per.max() == pytest.approx(0.025, rel=1e-4)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["PAIR", "--height-range-mm", "0,1"], "need --views"),
+    (["--height-range-mm", "0,1", "--min-disparity", "0"], "not both"),
+    (["--height-range-mm", "1"], "expected H0,H1"),
+])
+def test_height_options_refuse_what_they_cannot_do(tmp_path, sample_stack, args, message):
+    if args[0] == "PAIR":
+        args = [str(sample_stack), str(sample_stack), *args[1:]]
+    else:
+        args = ["--views", str(sample_stack), "--vertical", *args]
+    result = CliRunner().invoke(cli, ["match", *args, "-o", str(tmp_path / "m")])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert not (tmp_path / "m").exists()
+
+
+def test_height_options_need_the_rectified_sidecar(tmp_path):
+    write_tiff(tmp_path / "stack.tif", np.zeros((3, 40, 60), np.uint8))
+    result = CliRunner().invoke(cli, ["match", "--views", str(tmp_path / "stack.tif"), "--height-range-mm", "0,1",
+                                      "-o", str(tmp_path / "m")])
+    assert result.exit_code == 2
+    assert "rectified.json" in result.output and "stack.tif" in result.output
