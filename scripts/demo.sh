@@ -49,8 +49,8 @@ echo "== ICI: calibrate the line-scan camera and its transport, rectify, match t
   -o "$O/ici_calibration.json" --overwrite
 "$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" -o "$O/ici_rectified" --overwrite
 "$ICI" rectify "$S/ici/capture.tif" --calib "$O/ici_calibration.json" --uncalibrated -o "$O/ici_uncalibrated" --overwrite
-"$ICI" match --views "$O/ici_rectified/rectified.tif" --vertical --min-disparity -0.4 --max-disparity 1.4 \
-  --disparity-step 0.02 --p1 8 -o "$O/ici_match" --overwrite
+"$ICI" match --views "$O/ici_rectified/rectified.tif" --vertical --height-range-mm -0.5,3 --height-step-um 25 \
+  -o "$O/ici_match" --overwrite
 "$ICI" export-pointcloud "$O/ici_match" --calib "$O/ici_calibration.json" --stack "$O/ici_rectified/rectified.tif" \
   -o "$O/ici_points" --overwrite
 echo "   heights above the calibrated stage plane (true: steps 0.5 … 2.5 mm, coins 10 c 1.93 mm, 2 c 1.67 mm):"

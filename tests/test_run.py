@@ -22,9 +22,8 @@ steps = ["rectify", "match", "export-pointcloud"]
 calib = "sample/calibration.json"
 
 [match]
-min-disparity = -0.4
-max-disparity = 1.4
-disparity-step = 0.05
+height-range-mm = [-0.5, 3.0]
+height-step-um = 50
 """
 
 
