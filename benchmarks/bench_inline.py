@@ -152,19 +152,20 @@ def accuracy(quick: bool) -> str:
             stack = work / f"{folder.name}_r" / "rectified.tif"
             ici("rectify", folder / "capture.tif", "--calib", calib, "-o", stack.parent)
             cells = [name]
-            for search in ("coarse-to-fine", "full"):
-                out = work / f"{folder.name}_{search}"
+            for search, extra in (("coarse-to-fine", []), ("coarse-to-fine", ["--regularise", 200]), ("full", [])):
+                out = work / f"{folder.name}_{search}{len(extra)}"
                 ici("match", "--views", stack, "--vertical", "--height-range-mm", HEIGHTS, "--height-step-um", 25,
-                    "--search", search, "-o", out)
+                    "--search", search, *extra, "-o", out)
                 rms, coins = _heights(work, calib, out, objects)
-                if search == "coarse-to-fine":
+                if search == "coarse-to-fine" and not extra:
                     within += sum(abs(c) <= 1.0 for c in coins)
                     coins_total += len(coins)
                 cells += [f"{rms:.1f}", " / ".join(f"{c:+.2f} %" for c in coins)]
             rows.append(cells)
     return ("Heights (estimated calibration, labels of 25 µm; steps above the calibrated stage plane, coins 10 c / "
             "2 c against a strip of stage just downstream), coarse-to-fine against the full search on the same stack\n\n"
-            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins", "full: steps RMS µm",
+            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins",
+                     "coarse-to-fine --regularise 200: steps RMS µm", "… coins", "full: steps RMS µm",
                      "full: coins"], rows)
             + f"\n\nCoins within 1 % with coarse-to-fine: {within} of {coins_total}")
 
@@ -210,7 +211,10 @@ def light_field() -> str:
 
 def main() -> None:
     quick = "--quick" in sys.argv
-    print("\n\n".join([throughput(quick), accuracy(quick), light_field()]))
+    sections = [throughput, accuracy, light_field]
+    if "--no-throughput" in sys.argv:  # the accuracy tables alone
+        sections = sections[1:]
+    print("\n\n".join(section(quick) if section is not light_field else section() for section in sections))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,10 @@ HELP = {
     "p1": "SGM penalty for a one-label change (cost units, costs run 0..127).",
     "p2": "SGM penalty for larger jumps (cost units, at most 127).",
     "p2_gamma": "Lower P2 across intensity edges: P2·γ/(γ + |ΔI|), γ in grey levels (0 = constant P2).",
-    "subpixel": "Refine the disparity by a parabola through the neighbouring costs.",
+    "subpixel": "Sub-pixel disparities (--no-subpixel: whole labels).",
+    "refinement": "Sub-pixel refinement of a pair: parabola (through the aggregated costs; biased towards whole "
+                  "pixels by up to 0.25 px) or continuous (then Gauss-Newton on the locally normalised images: bias "
+                  "≤ 0.02 px, for point clouds and fusion; a little more bad-1 at depth edges).",
     "lr_check": "Left-right check tolerance in labels (negative = off; pairs with whole-pixel labels only).",
     "uniqueness": "Percent the second-best cost must exceed the best by (0 = off).",
     "speckle_size": "Invalidate connected regions up to this many px that differ from their surroundings.",
@@ -49,6 +52,9 @@ HELP = {
               "(coarse-to-fine where the labels are finer than its grid).",
     "refine_iterations": "Coarse-to-fine: Gauss-Newton steps of the refinement.",
     "refine_window": "Coarse-to-fine: σ in px of the Gaussian window the refinement sums the residuals over.",
+    "regularise": "Coarse-to-fine: strength λ of the edge-aware smoothing of the refined map (fast global smoother "
+                  "guided by the reference image; 0 = off).",
+    "regularise_edge": "Coarse-to-fine: grey-level step of the reference image at which the smoothing stops.",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",

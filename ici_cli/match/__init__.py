@@ -36,6 +36,11 @@ class MatchParameters:
     p2: int = 120
     p2_gamma: float = 40.0  # grey levels; 0 = constant P2
     subpixel: bool = True
+    # pairs: "parabola" = the parabola through the aggregated costs; "continuous" = its result refined by
+    # Gauss-Newton on the images (ici_cli.match.coarse_to_fine.refine): no pixel locking (bias 0.02 px instead
+    # of 0.2), but 0.1-1.2 points more bad-1 on Middlebury, where it shifts borderline pixels at depth edges
+    # and in weak texture; so it is the option, not the default
+    refinement: str = "parabola"
     lr_check: float = 1.0  # max left-right difference in labels; negative = off
     uniqueness: float = 0.0  # % the second best must exceed the best by; 0 = off
     speckle_size: int = 100
@@ -55,8 +60,13 @@ class MatchParameters:
     # refinement (ici_cli.match.coarse_to_fine); "full" = every label of the range searched; "auto" = the
     # former where the labels are finer than its grid
     search: str = "auto"
-    refine_iterations: int = 3  # coarse-to-fine: Gauss-Newton steps of the refinement
+    refine_iterations: int = 2  # coarse-to-fine: Gauss-Newton steps of the refinement
     refine_window: float = 2.0  # coarse-to-fine: σ (px) of the window the refinement sums residuals over
+    # coarse-to-fine: λ of the edge-aware smoothing after the refinement, 0 = off (the default: it flattens
+    # curved surfaces, BadPix(0.07) 7.5 → 38 % on a light field at 200; on flat-topped parts 200 cuts the noise
+    # of a weakly textured stage from 37 to 8 µm)
+    regularise: float = 0.0
+    regularise_edge: float = 4.0  # coarse-to-fine: grey levels of an image edge that stops the smoothing
     baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip

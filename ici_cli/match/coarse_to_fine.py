@@ -26,6 +26,10 @@ from ici_cli.match.costs import cost_threads
 
 #: local contrast floor of the normalised images, grey levels: below it noise is not amplified
 CONTRAST_FLOOR = 2.0
+#: σ (px) of the window in which each iterate's fit is judged (the best iterate of every pixel is kept)
+FIT_SIGMA = 1.0
+#: a pair's refinement stays within this many labels of the discrete result
+PAIR_CHANGE = 0.5
 #: a side of the views is used alone where its mean residual is below this fraction of the other side's
 SIDE_RATIO = 0.5
 
@@ -108,7 +112,8 @@ TILE_PIXELS = 1 << 16
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
            *, low: float, high: float, iterations: int = 3, window_sigma: float = 2.0,
-           normalise_sigma: float = 3.0, occlusion: str = "sides") -> tuple[np.ndarray, np.ndarray]:
+           normalise_sigma: float = 3.0, occlusion: str = "sides",
+           max_change: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Continuous refinement of ``disparity`` (H, W) px by Gauss–Newton on the views' residuals.
 
     Parameters
@@ -119,6 +124,9 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         Start (the coarse result, finite everywhere).
     low, high : float
         The disparity range (px): refined values are kept inside it.
+    max_change : float, optional
+        Refined values stay within this many px of the start (a pair's discrete match is right to half a
+        label where it is right at all; the refinement only moves it inside that).
     iterations, window_sigma, normalise_sigma
         Gauss–Newton steps; σ (px) of the window the residuals are summed over and of the normalisation.
     occlusion : {"sides", "none"}
@@ -152,7 +160,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         a, b = max(0, x0 - margin), min(w, x1 + margin)
         d, r = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
                             sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
-                            window_sigma=window_sigma, normalise_sigma=normalise_sigma)
+                            window_sigma=window_sigma, normalise_sigma=normalise_sigma, max_change=max_change)
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
         residual[:, x0:x1] = r[:, x0 - a: x1 - a]
 
@@ -162,7 +170,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
-                 iterations, window_sigma, normalise_sigma):
+                 iterations, window_sigma, normalise_sigma, max_change):
     """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide."""
     import cv2
 
@@ -172,14 +180,19 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     row_starts = (np.arange(h, dtype=np.int32) * (w + 3))[:, None]
     local = np.arange(w, dtype=np.float32)[None, :]
     d = np.ascontiguousarray(disparity, np.float32).copy()
+    if max_change is not None:
+        low = np.maximum(d - np.float32(max_change), np.float32(low))
+        high = np.minimum(d + np.float32(max_change), np.float32(high))
     widest = max(abs(b) for b in baselines)
     residual = np.zeros((h, w), np.float32)
     side_of = {k: i for i, side in enumerate(sides) for k in side}
 
-    def blur(a):
-        return cv2.GaussianBlur(a, (0, 0), window_sigma, borderType=cv2.BORDER_REFLECT)
+    def blur(a, sigma=window_sigma):
+        return cv2.GaussianBlur(a, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
 
-    for _ in range(iterations):
+    best = d.copy()
+    best_fit = None
+    for iteration in range(iterations + 1):
         totals = [[np.zeros((h, w), np.float32) for _ in range(4)] for _ in sides]
         for k, b in enumerate(baselines):
             x = local - d * np.float32(b)  # the view's column, in this tile
@@ -194,6 +207,19 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
             jr += j * r
             rr += r * r
             n += inside
+        # how well the disparity fits right at each pixel (a window of σ 1 px; the better side where one
+        # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
+        # next to them towards the other surface, where the start (the regularised coarse match) fits better
+        fits = [blur(rr, FIT_SIGMA) / np.maximum(blur(n, FIT_SIGMA), 1e-3) for _, _, rr, n in totals]
+        fit = np.minimum.reduce(fits) if len(fits) > 1 else fits[0]
+        if best_fit is None:
+            best_fit = fit
+        else:
+            better = fit < best_fit
+            best[better] = d[better]
+            best_fit = np.where(better, fit, best_fit)
+        if iteration == iterations:
+            break
         sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n in totals]
         jj, jr, rr = sums[0]
         if len(sums) == 2:
@@ -208,4 +234,42 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         d += np.clip(step, -0.5 / widest, 0.5 / widest)
         np.clip(d, low, high, out=d)
         residual = rr
-    return d, residual.astype(np.float32)
+    return best, residual.astype(np.float32)
+
+
+def regularised(disparity: np.ndarray, guide: np.ndarray, *, strength: float, edge_levels: float) -> np.ndarray:
+    """Edge-aware global smoothing of a refined disparity map (the ICI chain's continuous depth
+    regularisation): the fast global smoother of Min et al. 2014 (OpenCV contrib ``ximgproc``), guided by the
+    reference image. The refinement is per pixel and noisy where the texture is weak (tens of µm on a dark
+    stage); the smoother averages over the whole surface up to the image edges, which depth edges follow.
+
+    ``strength`` is its λ, ``edge_levels`` the grey-level difference (8-bit scale) that stops it."""
+    import cv2
+
+    guide8 = np.clip(np.round(np.asarray(guide, np.float32)), 0, 255).astype(np.uint8)
+    return cv2.ximgproc.fastGlobalSmootherFilter(guide8, np.ascontiguousarray(disparity, np.float32), float(strength),
+                                                 float(edge_levels))
+
+
+def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
+                      valid: np.ndarray, params: MatchParameters) -> np.ndarray:
+    """A discrete result (filled ``start``, its ``valid`` mask) refined by :func:`refine`, then the final
+    filters of ``params`` (median, weighted median; NaN where invalid unless ``params.fill``)."""
+    from ici_cli.match.costs import grey
+    from ici_cli.match.refine import median_filter, weighted_median
+
+    if not np.isfinite(start).all():  # nothing valid to fill from: start in the middle of the range
+        start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
+    pair = len(others) == 1
+    disparity, _ = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
+                          iterations=params.refine_iterations, window_sigma=params.refine_window,
+                          occlusion=params.occlusion, max_change=PAIR_CHANGE * params.disparity_step if pair else None)
+    if not pair and params.regularise > 0:
+        disparity = regularised(disparity, grey(reference), strength=params.regularise,
+                                edge_levels=params.regularise_edge)
+    disparity = median_filter(disparity, params.median)
+    if params.denoise == "weighted_median":
+        disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)
+    if not params.fill:
+        disparity = np.where(valid, disparity, np.nan)
+    return disparity.astype(np.float32)

@@ -6,6 +6,7 @@ rows of context on each side; rows are taken from the strip in whose interior th
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -270,14 +271,24 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
     columns, and strips of its rows would be all overlap.
     """
-    from ici_cli.match.coarse_to_fine import coarse_parameters, uses_coarse_to_fine
+    from ici_cli.match.coarse_to_fine import coarse_parameters, refined_disparity, uses_coarse_to_fine
 
     axis = 1 if strips_along == "columns" else 0
     height, width = reference.shape[:2]
     length, across = (width, height) if axis else (height, width)
     pair = len(others) == 1 and baselines[0] == 1.0
     fine = not pair and uses_coarse_to_fine(params, baselines)
-    search = coarse_parameters(params, baselines) if fine else params
+    # a pair's whole-pixel SGM result refined continuously on the images (no pixel locking); the final
+    # median then runs once, after the refinement
+    continuous = pair and params.subpixel and params.refinement == "continuous"
+    if params.refinement not in ("continuous", "parabola"):
+        raise ValueError(f"unknown refinement {params.refinement!r} (known: continuous, parabola)")
+    if fine:
+        search = coarse_parameters(params, baselines)
+    elif continuous:
+        search = dataclasses.replace(params, median=3, denoise="none", fill=True)
+    else:
+        search = params
     # the refinement holds each view as values + gradient and two views' terms at a time (float32)
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
@@ -298,9 +309,10 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
         result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair)
         del costs
-        if fine:
+        if fine or continuous:
             t = time.perf_counter()
-            result.disparity = _refined(reference_part, others_part, baselines, result, params)
+            result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
+                                                 result.valid, params)
             timings["refine_continuous"] = timings.get("refine_continuous", 0.0) + time.perf_counter() - t
         inner = slice(keep_start - start, keep_stop - start)
         parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop)
@@ -313,21 +325,3 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out
-
-
-def _refined(reference, others, baselines, coarse: MatchResult, params: MatchParameters) -> np.ndarray:
-    """The coarse result's (filled) disparity refined continuously, then the final filters of ``params``."""
-    from ici_cli.match.coarse_to_fine import refine
-
-    start = coarse.disparity
-    if not np.isfinite(start).all():  # nothing valid to fill from: start in the middle of the range
-        start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
-    disparity, _ = refine(reference, others, baselines, start, low=params.min_disparity,
-                          high=params.max_disparity, iterations=params.refine_iterations,
-                          window_sigma=params.refine_window, occlusion=params.occlusion)
-    disparity = median_filter(disparity, params.median)
-    if params.denoise == "weighted_median":
-        disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)
-    if not params.fill:
-        disparity = np.where(coarse.valid, disparity, np.nan)
-    return disparity.astype(np.float32)

@@ -76,7 +76,13 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
     disparity, valid = decode_sgbm(raw, matcher.getMinDisparity(), params.max_disparity)
     score = census_score(reference, other, disparity, tuple(params.census_window))
     confidence = np.where(valid, 1.0 - score, 0.0).astype(np.float32)
-    if params.fill:
+    if params.subpixel and params.refinement == "continuous":
+        # SGBM's 1/16 px come from its own parabola, locked towards whole pixels like ours: the same
+        # continuous refinement on the images
+        from ici_cli.match.coarse_to_fine import refined_disparity
+
+        disparity = refined_disparity(reference, [other], [1.0], fill_holes(disparity, valid), valid, params)
+    elif params.fill:
         disparity = median_filter(fill_holes(disparity, valid), params.median)
     timings["refine"] = time.perf_counter() - start
     return MatchResult(disparity, valid, score, confidence, {k: round(v, 4) for k, v in timings.items()})

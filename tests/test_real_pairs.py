@@ -1,0 +1,129 @@
+"""The matcher on real pairs whose cameras disagree: the right view's grey levels changed as another camera
+would (gain, offset, gamma, vignetting, lighting), and sub-pixel disparities without a bias towards whole
+pixels, on real images with known shifts."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from ici_cli.match import MatchParameters, match_pair
+from ici_cli.simulate.radiometry import BETWEEN_VIEWS
+
+from conftest import REPO, shared_dataset
+
+sys.path.insert(0, str(REPO))
+from benchmarks.bench_real_pairs import bad1, shifted_pair  # noqa: E402
+
+
+def _teddy():
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+
+    folder = shared_dataset("middlebury_v2") / "teddy"
+    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=4)  # PROVENANCE.md: d = value / 4
+    nonocc = read_image(folder / "nonocc.png", grayscale=True) > 0
+    return read_image(folder / "imL.png"), read_image(folder / "imR.png"), truth, nonocc
+
+
+def _motorcycle(right="im1.png"):
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+
+    folder = shared_dataset("middlebury_2014") / "Motorcycle"
+    truth = read_map(folder / "disp0.pfm")  # px, +inf unknown (PROVENANCE.md)
+    mask = read_image(folder / "mask0nocc.png", grayscale=True) == 255
+    return read_image(folder / "im0.png"), read_image(folder / right), np.where(np.isfinite(truth), truth, np.nan), mask
+
+
+# A change that saturates part of the view (a gain of 2 on a bright scene, an offset of −40 on a dark one)
+# deletes the texture there, which no cost can match; such changes are measured in the benchmark, not bounded
+# here (Teddy: gain 2 newly clips 29 % of the right view's pixels, Motorcycle: gain 2 29 %, offset −40 8 %).
+# The census cost keeps every other change within 1 point of dense bad-1 (the target for real pairs); the
+# default AD-census does not yet (up to +4.6 points on Teddy, docs/benchmarks.md).
+CLIPPED = 0.02
+
+
+def _newly_clipped(image, changed) -> float:
+    before = (image <= 0) | (image >= 255)
+    after = (changed <= 0) | (changed >= 255)
+    return float(np.mean(after & ~before))
+
+
+def _check(left, right, truth, mask, change, largest):
+    changed = change(right)
+    clipped = _newly_clipped(right, changed)
+    if clipped > CLIPPED:  # see above: reported in the test summary, measured in the benchmark
+        pytest.skip(f"{change.name} saturates {100 * clipped:.0f} % of this right view's pixels")
+    params = MatchParameters(min_disparity=0, max_disparity=largest, cost="census")
+    base = bad1(match_pair(left, right, params).disparity, truth, mask)
+    moved = bad1(match_pair(left, changed, params).disparity, truth, mask)
+    assert abs(moved - base) <= 1.0, f"{change.name}: {base:.2f} → {moved:.2f}"
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
+def test_another_cameras_grey_levels_barely_move_bad1_on_teddy(change):
+    _check(*_teddy(), change, 59)
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+@pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
+def test_another_cameras_grey_levels_barely_move_bad1_on_motorcycle(change):
+    _check(*_motorcycle(), change, 269)  # calib.txt: ndisp = 270
+
+
+def test_the_clipping_rule_tells_saturating_changes_apart():
+    ramp = np.tile(np.arange(256, dtype=np.uint8), (8, 1))
+    assert _newly_clipped(ramp, BETWEEN_VIEWS[1](ramp)) > 0.4  # gain 2: the upper half saturates
+    assert _newly_clipped(ramp, BETWEEN_VIEWS[4](ramp)) == 0.0  # gamma 0.7 keeps every level inside
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("shift", [5.25, 7.3, 9.5, 11.75])
+def test_known_fractional_shift_of_a_real_image_is_unbiased(shift):
+    """Teddy's left view and the same view shifted by an exact Fourier shift: the bound of the sub-pixel target
+    (|bias| ≤ 0.05 px for every fraction) with --refinement continuous; the parabola alone is off by up to
+    0.25 px here, and so are OpenCV's 1/16 px until refined the same way."""
+    left, _, _, _ = _teddy()
+    a, b = shifted_pair(left, shift)
+    for backend in ("numpy", "opencv"):
+        params = MatchParameters(min_disparity=0, max_disparity=31, refinement="continuous")
+        disparity = match_pair(a, b, params, backend=backend).disparity[16:-16, 40:-40]
+        assert abs(float(np.nanmedian(disparity)) - shift) <= 0.05, backend
+    parabola = match_pair(a, b, MatchParameters(min_disparity=0, max_disparity=31)).disparity[16:-16, 40:-40]
+    if shift % 1 in (0.25, 0.75):  # the fractions the parabola locks worst: the test can tell the two apart
+        assert abs(float(np.nanmedian(parabola)) - shift) > 0.1
+
+
+@pytest.mark.shared_data
+def test_slanted_plane_from_a_real_image_has_no_pixel_locking():
+    """Teddy's left view warped onto a plane whose disparity sweeps 4 … 12 px across the image: mean |error|
+    ≤ 0.10 px and |corr(error, fractional part)| < 0.2 (the sub-pixel target for pairs), --refinement continuous."""
+    import cv2
+
+    from ici_cli.match.costs import grey
+
+    left, _, _, _ = _teddy()
+    image = grey(left)
+    h, w = image.shape
+    truth = np.repeat(np.linspace(4.0, 12.0, w, dtype=np.float32)[None, :], h, 0)
+    # right(x_r) = left(x_l) with x_r = x_l − d(x_l): fixed-point iteration for x_l at each right pixel
+    ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
+    xr = np.repeat(np.arange(w, dtype=np.float32)[None, :], h, 0)
+    xl = xr.copy()
+    for _ in range(30):
+        xl = xr + cv2.remap(truth, xl, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    right = np.clip(np.round(cv2.remap(image, xl, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REFLECT)), 0, 255)
+    disparity = match_pair(np.round(image).astype(np.uint8), right.astype(np.uint8),
+                           MatchParameters(min_disparity=0, max_disparity=15, refinement="continuous")).disparity
+    inner = np.s_[16:-16, 40:-40]
+    error = (disparity - truth)[inner]
+    good = np.abs(error) < 1.0  # sub-pixel accuracy where the match is right
+    assert good.mean() > 0.95
+    assert np.mean(np.abs(error[good])) <= 0.10
+    fraction = np.mod(truth[inner][good], 1.0)
+    assert abs(np.corrcoef(error[good], fraction)[0, 1]) < 0.2
