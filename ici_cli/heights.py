@@ -3,8 +3,8 @@
 The rectified reference view at (trigger k, column j) sees a point at depth Z' (virtual frame) with
 Z' = Z'_stage(j) − d · fy · s / unit, d the disparity in triggers per unit baseline. Across the belt the
 image is perspective: X' = Z' · (u'_j − cu) / f; along it the sampling is the step s per trigger: the
-point was at Y' = Z' · (v'_ref(j) − cv) / fy − k · s at trigger 0 (the object moves by +s along y' = t
-per trigger). Camera-frame points are Rᵀ · (X', Y', Z'); heights are measured from the stage plane.
+point at trigger k is at Y' = Z' · (v'_ref(j) − cv) / fy and was at X_k − k·s·t at trigger 0 (the object
+moves by s along t per trigger; y' = ±t, whichever keeps the virtual image unmirrored). Camera-frame points are Rᵀ · (X', Y', Z'); heights are measured from the stage plane.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification
     # directions once per column instead of every point (Rᵀ · p for row vectors is p @ R)
     direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
                           np.ones(width)], axis=-1) @ rectification.rotation
-    along = -camera.step_mm * rectification.rotation[1]
+    along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)  # X_0 = X_k − k·s·t
     k = np.arange(triggers, dtype=np.float64)[:, None, None]
     # in place: NumPy's broadcast of a length-3 last axis is 8× slower than these two passes
     points = np.empty((triggers, width, 3))

@@ -88,3 +88,29 @@ def test_uncalibrated_is_clearly_worse(chain):
                                 for s in objects["steps"]]))
 
     assert rms(uncalibrated) > 20 * max(rms(calibrated), 5.0)
+
+
+@pytest.mark.slow
+def test_a_belt_running_towards_minus_v(tmp_path):
+    """A rig whose belt carries the objects up the image (t ≈ (0, −1, 0)): the virtual plane keeps +u across
+    the belt and the baselines carry the belt's sign, so rectify, match and export give the same heights as
+    for a belt towards +v (steps within 10 µm RMS, coins within 1 %: the chain's targets)."""
+    folder = tmp_path / "reversed"
+    run("simulate", "ici", folder, "--transport-sign", -1)
+    run("calibrate", "ici", "--intrinsics", f"{folder}/calibration_images/intrinsics/*.png", "--transport",
+        folder / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
+        folder / "capture.tif", "-o", tmp_path / "calib.json")
+    run("rectify", folder / "capture.tif", "--calib", tmp_path / "calib.json", "-o", tmp_path / "r")
+    sidecar = json.loads((tmp_path / "r" / "rectified.json").read_text())
+    assert min(sidecar["height_per_disparity_mm"]) > 0
+    run("match", "--views", tmp_path / "r" / "rectified.tif", "--vertical", "--height-range-mm", "-0.5,3", "-o",
+        tmp_path / "m")
+    run("export-pointcloud", tmp_path / "m", "--calib", tmp_path / "calib.json", "--stack",
+        tmp_path / "r" / "rectified.tif", "-o", tmp_path / "p")
+    objects = json.loads((folder / "ground_truth" / "objects.json").read_text())["objects"]
+    regions = _measure(tmp_path / "p" / "height_map.tif", objects)
+    errors = [regions[f"step_{s['height_mm']}"]["median_um"] - 1000 * s["height_mm"] for s in objects["steps"]]
+    assert np.sqrt(np.mean(np.square(errors))) <= 10.0
+    for coin in objects["coins"]:
+        thickness = regions[f"coin_{coin['name']}"]["median_um"] - regions[f"stage_{coin['name']}"]["median_um"]
+        assert abs(thickness / 1000 / coin["thickness_mm"] - 1) <= 0.01, coin["name"]

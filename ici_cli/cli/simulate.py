@@ -28,6 +28,7 @@ HELP = {
     "row_spacing_px": "Distance between read-out sensor rows in px (0 = spread over 880 px).",
     "skew_deg": "Transport direction turned across the belt, degrees.",
     "t3": "Transport direction's depth component before normalising (stage not parallel to the sensor).",
+    "transport_sign": "1: the belt carries objects towards +v (down the image); -1: towards -v.",
     "stage_roll_deg": "Stage rolled about the transport direction, degrees.",
     "distance_mm": "Camera-to-stage distance, mm.",
     "step_mm": "Transport per trigger, mm.",

@@ -23,12 +23,16 @@ from ici_cli.cameras import MultiLineScanCamera, PinholeCamera, Plane, unproject
 
 
 def virtual_rotation(transport_direction: np.ndarray) -> np.ndarray:
-    """Rows x', y', z' of the rotation from the camera frame onto the virtual plane parallel to t."""
+    """Rows x', y', z' of the rotation from the camera frame onto the virtual plane parallel to t.
+
+    y' = ±t, the sign that keeps x' = y' × z' along the sensor's +u: a belt running towards −v would
+    otherwise mirror the virtual image across the belt (and no recorded row would map onto it in order)."""
     t = np.asarray(transport_direction, np.float64)
     t = t / np.linalg.norm(t)
     z = np.array([0.0, 0.0, 1.0]) - t[2] * t
     z /= np.linalg.norm(z)
-    return np.stack([np.cross(t, z), t, z])
+    y = t if np.cross(t, z)[0] >= 0 else -t
+    return np.stack([np.cross(y, z), y, z])
 
 
 @dataclass
@@ -117,7 +121,9 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
     offsets = sign * (v_virtual - v_virtual[ref]) * stage_depth[None, :] / (fy * step)
     spacing = np.array(cam.sensor_rows)
     unit = float(np.median(np.abs(np.diff(spacing)))) if views > 1 else 1.0
-    baselines = (v_virtual - v_virtual[ref]).mean(axis=1) / unit
+    # signed by the belt's direction in the virtual frame, so that a positive disparity (x_view = x_ref − d·b)
+    # is a point above the stage whichever way the belt runs
+    baselines = sign * (v_virtual - v_virtual[ref]).mean(axis=1) / unit
     # a unit-baseline disparity d (triggers) means Z'_stage − Z' = d · fy · s / unit, and the height above the
     # stage is h = (Z'_stage − Z') · distance / Z'_stage (the stage plane in the virtual frame)
     height_per_disparity = fy * step / unit * (distance / stage_depth)

@@ -37,6 +37,7 @@ class IciParameters:
     row_spacing_px: float = 0.0  # 0 = spread the rows over 880 px of the sensor (100 px for 9 rows)
     skew_deg: float = 2.0  # transport direction turned across the belt
     t3: float = 0.02  # transport direction's z component before normalising (stage not parallel)
+    transport_sign: int = 1  # +1: the belt carries objects towards +v in the image; −1: towards −v
     stage_roll_deg: float = 0.5
     width: int = 448
     focal_px: float = 2000.0
@@ -61,7 +62,9 @@ def line_scan_camera(p: IciParameters) -> MultiLineScanCamera:
     spacing = p.row_spacing_px or min(100.0, 880.0 / (p.rows - 1))
     rows = tuple(float(round(SENSOR[1] / 2 + (i - (p.rows - 1) / 2) * spacing, 3)) for i in range(p.rows))
     skew = np.radians(p.skew_deg)
-    t = np.array([np.sin(skew), np.cos(skew), p.t3])
+    if p.transport_sign not in (1, -1):
+        raise ValueError(f"transport sign must be 1 or -1, got {p.transport_sign}")
+    t = np.array([np.sin(skew), p.transport_sign * np.cos(skew), p.t3])
     t /= np.linalg.norm(t)
     across = np.array([1.0, 0, 0]) - t[0] * t
     across /= np.linalg.norm(across)
