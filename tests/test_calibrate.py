@@ -295,3 +295,51 @@ def test_orthogonal_rig_calibration_and_transposed_vertical_pair(tmp_path):
     region[:, :48] = False
     # the rig is ideal, so its rectification is close to the identity and the GT still applies
     assert np.mean(np.abs(disparity - truth)[region] > 1.0) < 0.15
+
+
+def _narrow_field_detections(seed=0, noise_px=0.1):
+    """Board corners seen by a narrow-field lens (f = 4000 px on a 1280 × 1200 sensor, strong k2: the rig of a
+    user's line-scan camera whose calibration fitted k3 = 19 for a true 0), as detections with 0.1 px noise."""
+    from ici_cli.calibrate.boards import Detection
+    from ici_cli.cameras import PinholeCamera, project
+    from ici_cli.simulate.boards import Checkerboard, board_poses
+
+    true = PinholeCamera(np.array([[4000.0, 0, 641.0], [0, 4000.0, 598.0], [0, 0, 1]]),
+                         np.array([-0.25, 0.4, 0.0, 0.0, 0.0]), (1280, 1200))
+    board = Checkerboard((9, 6), 4.0)
+    rng = np.random.default_rng(seed)
+    detections = {}
+    for i, pose in enumerate(board_poses(rng, board, count=40, distance_mm=(380.0, 460.0),
+                                         look_at=np.array([0.0, 0.0, 1.0]), tilt_deg=35.0, spread_mm=70.0)):
+        points = board.corners()
+        pixels = project(true, points @ pose.R.T + pose.t)
+        if np.all(np.isfinite(pixels)) and np.all((pixels >= 0) & (pixels < [1280, 1200])):
+            detections[f"view {i}"] = Detection(pixels + rng.normal(0, noise_px, pixels.shape), points,
+                                                np.arange(len(points)), (1280, 1200))
+    return true, detections
+
+
+def test_a_narrow_field_fits_only_the_terms_its_views_determine():
+    from ici_cli.calibrate.pinhole import calibrate_camera, radial_is_monotone
+    from ici_cli.cameras import project
+
+    true, detections = _narrow_field_detections()
+    assert len(detections) >= 8
+    result = calibrate_camera(detections)
+    # r⁶ varies by 1e-4 over this field: k3 is not determined by the views, so it is not fitted (the fullest
+    # model fits k3 = −1.3 … −35 on these views, the user's calibration 19)
+    assert "k3" not in result.distortion_model
+    assert result.camera.distortion[4] == 0.0
+    assert radial_is_monotone(result.camera, result.coverage.sensor_radius)
+    assert 0 < result.coverage.field_radius <= result.coverage.sensor_radius
+    assert result.coverage.covers_rows([300.0, 900.0]) and not result.coverage.covers_rows([0.0, 1199.5])
+
+
+def test_a_radial_model_that_folds_back_is_recognised():
+    from ici_cli.calibrate.pinhole import radial_is_monotone
+    from ici_cli.cameras import PinholeCamera
+
+    K = np.array([[1000.0, 0, 640], [0, 1000.0, 480], [0, 0, 1]])
+    # r(1 + k1 r²) with k1 = −1 turns back at r = 1/√3 ≈ 0.58
+    folding = PinholeCamera(K, np.array([-1.0, 0, 0, 0, 0]), (1280, 960))
+    assert radial_is_monotone(folding, 0.5) and not radial_is_monotone(folding, 0.8)

@@ -28,6 +28,66 @@ class CameraCalibration:
     per_view_rms_px: dict[str, float]
     rejected: dict[str, str] = field(default_factory=dict)
     board_poses: dict[str, Pose] = field(default_factory=dict)  # camera_from_board per view
+    distortion_model: str = "k1 k2 p1 p2 k3"  # the terms that were fitted (the others fixed at 0)
+    coverage: "SensorCoverage | None" = None
+
+
+@dataclass(frozen=True)
+class SensorCoverage:
+    """Where on the sensor the board's corners were seen (px), and how far out in the field of view.
+
+    ``rows`` and ``columns`` are the ranges of the corners' pixel coordinates; ``field_radius`` the largest
+    normalised image radius |(x/z, y/z)| they reached, against ``sensor_radius`` at the sensor's corners.
+    """
+
+    rows: tuple[float, float]
+    columns: tuple[float, float]
+    field_radius: float
+    sensor_radius: float
+
+    def covers_rows(self, rows) -> bool:
+        return min(rows) >= self.rows[0] and max(rows) <= self.rows[1]
+
+    def describe(self) -> str:
+        return (f"corners on rows {self.rows[0]:.0f}–{self.rows[1]:.0f}, columns {self.columns[0]:.0f}–"
+                f"{self.columns[1]:.0f}, {100 * self.field_radius / self.sensor_radius:.0f} % of the field radius")
+
+
+#: distortion models from the fullest to the simplest: (terms fitted, OpenCV flags fixing the others at 0)
+DISTORTION_MODELS = (("k1 k2 p1 p2 k3", 0), ("k1 k2 p1 p2", "CALIB_FIX_K3"), ("k1 p1 p2", ("CALIB_FIX_K2", "CALIB_FIX_K3")))
+
+
+def _flags(names) -> int:
+    import cv2
+
+    if not names:
+        return 0
+    return int(np.bitwise_or.reduce([getattr(cv2, n) for n in ((names,) if isinstance(names, str) else names)]))
+
+
+def radial_is_monotone(camera: PinholeCamera, radius: float, *, samples: int = 400) -> bool:
+    """Whether the radial distortion r·(1 + k1 r² + k2 r⁴ + k3 r⁶) increases over 0 … ``radius`` (normalised):
+    a model that folds back maps two field angles onto one pixel and cannot be inverted there."""
+    k = np.zeros(5)
+    k[: min(5, camera.distortion.size)] = camera.distortion[:5]
+    r = np.linspace(0.0, radius, samples)
+    distorted = r * (1 + k[0] * r**2 + k[1] * r**4 + k[4] * r**6)
+    return bool(np.all(np.diff(distorted) > 0))
+
+
+def sensor_coverage(camera: PinholeCamera, detections: list[Detection]) -> SensorCoverage:
+    """Where the detections' corners lie on the sensor and in the field of view (normalised radius)."""
+    from ici_cli.cameras import unproject
+
+    pixels = np.concatenate([d.pixels.reshape(-1, 2) for d in detections])
+    rays = unproject(camera, pixels)
+    field = np.hypot(rays[:, 0] / rays[:, 2], rays[:, 1] / rays[:, 2])
+    w, h = camera.image_size
+    K = camera.K
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+    sensor = np.hypot((corners[:, 0] - K[0, 2]) / K[0, 0], (corners[:, 1] - K[1, 2]) / K[1, 1]).max()
+    return SensorCoverage((float(pixels[:, 1].min()), float(pixels[:, 1].max())),
+                          (float(pixels[:, 0].min()), float(pixels[:, 0].max())), float(np.nanmax(field)), float(sensor))
 
 
 @dataclass
@@ -82,9 +142,40 @@ def calibrate_camera(detections: dict[str, Detection], *, flags: int = 0, reject
         rejected[names[worst]] = f"reprojection error {per_view[worst]:.2f} px > {limit:.2f} px"
         log.info("rejected view %s: %s", names[worst], rejected[names[worst]])
         names.pop(worst)
+    model = "k1 k2 p1 p2 k3" if not flags else "as the flags ask"
+    if not flags:
+        # fit only what the views determine: the simplest model that explains them as well as the fullest, and
+        # never one whose radial distortion folds back inside the sensor
+        objects, images = _arrays([detections[n] for n in names])
+        full_rms = float(rms)
+        sensor_radius = sensor_coverage(PinholeCamera(K, dist.ravel()[:5], size), [detections[n] for n in names]).sensor_radius
+        fits = []
+        for terms, fixed in DISTORTION_MODELS:
+            fit = (rms, K, dist, rvecs, tvecs, per_view) if not fixed else None
+            if fit is None:
+                r, k_, d_, rv, tv, _, _, pv = cv2.calibrateCameraExtended(objects, images, size, None, None,
+                                                                          flags=_flags(fixed), criteria=criteria)
+                fit = (r, k_, d_, rv, tv, pv.ravel())
+            fits.append((terms, fit))
+        # the Bayesian information criterion: a term is worth fitting when it lowers n·ln(RSS) by more than ln n
+        # (n residual coordinates); a narrow field of view leaves r⁶ (and k3) undetermined, and a fitted k3 of
+        # 19 then bends the model wherever the views did not reach. A model whose radial distortion folds
+        # back inside the sensor is never taken.
+        n = 2 * sum(len(detections[name].pixels) for name in names)
+        monotone = [(terms, fit) for terms, fit in fits
+                    if radial_is_monotone(PinholeCamera(fit[1], fit[2].ravel()[:5], size), sensor_radius)]
+
+        def bic(item):
+            terms, fit = item
+            return n * np.log(max(fit[0], 1e-12) ** 2) + len(terms.split()) * np.log(n)
+
+        chosen = min(monotone, key=bic) if monotone else fits[-1]
+        model, (rms, K, dist, rvecs, tvecs, per_view) = chosen
+        log.info("distortion model %s (RMS %.4f px; the fullest model %.4f px)", model, rms, full_rms)
     poses = {n: Pose(cv2.Rodrigues(r)[0], t.ravel()) for n, r, t in zip(names, rvecs, tvecs)}
-    return CameraCalibration(PinholeCamera(K, dist.ravel()[:5], size), float(rms),
-                             {n: float(e) for n, e in zip(names, per_view)}, rejected, poses)
+    camera = PinholeCamera(K, dist.ravel()[:5], size)
+    return CameraCalibration(camera, float(rms), {n: float(e) for n, e in zip(names, np.ravel(per_view))}, rejected,
+                             poses, model, sensor_coverage(camera, [detections[n] for n in names]))
 
 
 def _common(a: Detection, b: Detection) -> tuple[Detection, Detection] | None:

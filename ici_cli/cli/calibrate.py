@@ -7,12 +7,15 @@
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
 import click
 
 from ici_cli.cli.common import ListOf, emit, overwrite_option
+
+log = logging.getLogger(__name__)
 
 
 def board_options(function):
@@ -160,6 +163,8 @@ def _rig_command(kind: str):
         report = {
             "board": board_model.describe(),
             "cameras": {n: {"rms_px": round(c.rms_px, 4), "views": len(c.per_view_rms_px),
+                            "distortion_model": c.distortion_model,
+                            "coverage": c.coverage.describe() if c.coverage else None,
                             "per_view_rms_px": {k: round(v, 4) for k, v in c.per_view_rms_px.items()},
                             "rejected": c.rejected, "not_found": missed[n]} for n, c in result.cameras.items()},
             "pairs": {n: {"rms_px": round(p.rms_px, 4), "baseline_mm": round(p.baseline_mm, 4), "frames": len(p.frames),
@@ -283,7 +288,9 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     report = {
         "board": board_model.describe(),
         "intrinsics": {"rms_px": round(single.rms_px, 4), "views": len(single.per_view_rms_px),
-                       "rejected": single.rejected, "not_found": missed},
+                       "rejected": single.rejected, "not_found": missed,
+                       "distortion_model": single.distortion_model, "coverage": single.coverage.describe(),
+                       "covers_sensor_rows": single.coverage.covers_rows(rows)},
         "transport": {"direction": [round(float(v), 7) for v in transport.transport_direction],
                       "angle_to_sensor_columns_deg": round(angle, 4), "step_mm": round(transport.step_mm, 7),
                       "rms_px": round(transport.rms_px, 4), "line_residual_mm": round(transport.line_residual_mm, 4),
@@ -297,10 +304,18 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
                                           {"source": "ici calibrate ici", "report": report, "inputs": inputs}),
                       overwrite=overwrite)
     lines = [f"calibrated the line-scan camera into {output}",
-             f"  intrinsics: RMS {report['intrinsics']['rms_px']} px over {report['intrinsics']['views']} views",
+             f"  intrinsics: RMS {report['intrinsics']['rms_px']} px over {report['intrinsics']['views']} views, "
+             f"distortion {single.distortion_model}; {single.coverage.describe()}",
              f"  transport: t = {report['transport']['direction']}, {report['transport']['step_mm']} mm/trigger, "
              f"RMS {report['transport']['rms_px']} px over {len(found)} positions",
              f"  stage plane: n = {report['stage_plane']['normal']}, {report['stage_plane']['distance_mm']} mm"]
+    if not report["intrinsics"]["covers_sensor_rows"]:
+        # the lens model is extrapolated on the rows the capture reads: say so, it is the user's to fix
+        message = (f"the board's corners reached rows {single.coverage.rows[0]:.0f}–{single.coverage.rows[1]:.0f} "
+                   f"only, but the capture reads rows {min(rows):g}–{max(rows):g}: add intrinsics views with the board "
+                   "near those rows")
+        log.warning(message)
+        lines.append(f"  warning: {message}")
     emit(ctx, {"output": output, "report": report}, lines)
 
 
