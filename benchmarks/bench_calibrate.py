@@ -1,4 +1,4 @@
-"""Calibration and rectification benchmarks (issue 4): OpenCV's stereo set against Bouguet's figures,
+"""Calibration and rectification benchmarks: OpenCV's stereo set against Bouguet's figures,
 a simulated stereo rig, and the multi-line-scan transport over a sweep of skews.
 
 Run: .venv/bin/python benchmarks/bench_calibrate.py

@@ -1,4 +1,4 @@
-"""Fusion benchmarks (issue 6): seed 001's fault-predicted fusion against each pair, the score-weighted
+"""Fusion benchmarks: Meier et al.'s fault-predicted fusion against each pair, the score-weighted
 average and the lowest-score selection, on HCI antinous (real light field: horizontal pair Cam040→Cam041,
 vertical pair Cam040→Cam049, and the same at step 2) and on the simulated orthogonal rig (thin horizontal and
 vertical structures); plus the depth accuracy of pinhole point clouds on the simulated stereo rig.

@@ -1,4 +1,4 @@
-"""The ICI chain on the default sample (a preview of issue 5's benchmark): calibrated against
+"""The ICI chain on the default sample (a preview of the benchmark): calibrated against
 uncalibrated, heights against the simulator's ground truth, and the pictures in docs/images/.
 
 Run: .venv/bin/python benchmarks/bench_ici.py   (about a minute; writes docs/images/ici_*.png)

@@ -1,4 +1,4 @@
-"""The ICI chain over a sweep of transport skews and sensor-row counts (issue 5's sweep; a preview).
+"""The ICI chain over a sweep of transport skews and sensor-row counts (the sweep; a preview).
 
 Each configuration is simulated, calibrated with `ici calibrate ici`, rectified, matched and measured;
 step heights and coin thicknesses (against the nearby stage) are compared with the simulator's truth,

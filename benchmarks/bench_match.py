@@ -1,4 +1,4 @@
-"""Matcher benchmarks (issue 3): accuracy on Middlebury v2, speed against OpenCV StereoSGBM in the
+"""Matcher benchmarks: accuracy on Middlebury v2, speed against OpenCV StereoSGBM in the
 same process, linear scaling in H·W·D, peak memory untiled and tiled, and light-field matching on
 HCI antinous.
 

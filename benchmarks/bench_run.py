@@ -1,4 +1,4 @@
-"""``ici run`` throughput (issue 8): 20 simulated line-scan captures through rectify → match → export-pointcloud
+"""``ici run`` throughput: 20 simulated line-scan captures through rectify → match → export-pointcloud
 with the serial executor, a process pool of 2 workers and a local Dask cluster of 2 workers; captures per
 minute and the speed-up over serial, in the same run. Also checks that the three give identical outputs.
 

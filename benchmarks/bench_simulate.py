@@ -1,4 +1,4 @@
-"""Render time and peak memory of each default simulated sample (issue 2: each under 20 s here).
+"""Render time and peak memory of each default simulated sample (target: each under 20 s here).
 
 Run: .venv/bin/python benchmarks/bench_simulate.py
 """

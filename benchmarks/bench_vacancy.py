@@ -1,4 +1,4 @@
-"""Vacancy benchmarks (issue 7): statuses on the default sample and over random seeds with heavy occlusion,
+"""Vacancy benchmarks: statuses on the default sample and over random seeds with heavy occlusion,
 time per stage of one 1280×720 capture in dense mode, and the 3-D error of the sparse reconstructions against
 the ray-cast depth of the left camera.
 

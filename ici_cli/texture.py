@@ -1,5 +1,5 @@
 """The all-in-focus texture of a light-field stack: per pixel the median of every view at the matched
-correspondence, so gloss or a shadow that only some views see is voted out (seed 000, "refined 2D
+correspondence, so gloss or a shadow that only some views see is voted out (Blaschitz et al., AIT ICI, "refined 2D
 texture images: all-in-focus, gloss / shadow suppression")."""
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ def test_opencv_stereo_set_matches_bouguet(chessboard_calibration):
     folder, out, report = chessboard_calibration
     pair = report["pairs"]["main"]
     assert pair["frames"] == 13 and not pair["rejected"]  # all 13 pairs used
-    assert pair["rms_px"] <= 0.45  # OpenCV gets 0.448 with fixed intrinsics (issue 4)
+    assert pair["rms_px"] <= 0.45  # OpenCV gets 0.448 with fixed intrinsics
     # Bouguet's published T = (−99.80198, 1.12443, 0.05041) mm (PROVENANCE.md): |T| = 99.808
     assert abs(pair["baseline_mm"] - 99.808) / 99.808 < 0.005
 
@@ -53,7 +53,7 @@ def test_rectified_rows_agree(chessboard_calibration):
         b = board.detect(read_image(out / "rect" / "main" / "right" / left.name.replace("left", "right")))
         assert a is not None and b is not None
         dy.append(a.pixels[:, 1] - b.pixels[:, 1])
-    assert np.sqrt(np.mean(np.concatenate(dy) ** 2)) <= 0.3  # issue 4 target
+    assert np.sqrt(np.mean(np.concatenate(dy) ** 2)) <= 0.3  # the target
     rect = read_calibration(out / "rect" / "calibration.json").rigs["rig"].pairs["main"].rectification
     assert rect is not None and not rect.transposed
 
@@ -135,7 +135,7 @@ def _line_scan_case(tmp_path_factory, skew, t3):
     return _LINE_SCAN_CASES[(skew, t3)]
 
 
-SWEEP = [(0.0, 0.0), (2.0, 0.02), (5.0, 0.05)]  # issue 4: skews 0° to 5°, t3 up to 0.05
+SWEEP = [(0.0, 0.0), (2.0, 0.02), (5.0, 0.05)]  # skews 0° to 5°, t3 up to 0.05
 
 
 @pytest.mark.slow
@@ -169,7 +169,7 @@ def test_simulated_line_scan_intrinsics_step_and_rectification(tmp_path_factory,
         u_rms = np.sqrt(np.mean((u - u.mean(axis=0)) ** 2))
         k_rms = np.sqrt(np.mean((k - k.mean(axis=0)) ** 2))
         if calibrated:
-            assert u_rms < 0.05 and k_rms < 0.1  # issue 4: same u' in every view to 0.05 px RMS
+            assert u_rms < 0.05 and k_rms < 0.1  # same u' in every view to 0.05 px RMS
         elif skew >= 2.0:
             assert u_rms > 1.0  # without the correction the views drift apart (reported in the benchmark)
 
@@ -181,12 +181,12 @@ def _transport_error_deg(tmp_path_factory, skew, t3):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 4 asks 0.01°; over the benchmark's sweep we measure 0.003–0.04° "
+@pytest.mark.xfail(strict=False, reason="the target is 0.01°; over the benchmark's sweep we measure 0.003–0.04° "
                                         "(random error of the board-on-stage poses at 1 grey level of noise), "
                                         "see docs/benchmarks.md")
 @pytest.mark.parametrize("skew, t3", SWEEP)
 def test_simulated_transport_direction_target(tmp_path_factory, skew, t3):
-    assert _transport_error_deg(tmp_path_factory, skew, t3) < 0.01  # issue 4 target
+    assert _transport_error_deg(tmp_path_factory, skew, t3) < 0.01  # the target
 
 
 @pytest.mark.slow

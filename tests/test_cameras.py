@@ -89,7 +89,7 @@ def test_track_lands_on_each_sensor_row():
 
 
 def test_ideal_rig_time_disparity_grows_with_depth():
-    # NOTES.md §2: Δk = (v_i − v_j)·Z/(f·s) for t = (0, 1, 0) and no distortion
+    # the ideal multi-line-scan geometry (docs/geometry.md): Δk = (v_i − v_j)·Z/(f·s) for t = (0, 1, 0) and no distortion
     cam = _line_scan(skew_deg=0.0, t3=0.0, distortion=np.zeros(5))
     points = np.array([[0.0, -100.0, 100.0], [0.0, -100.0, 250.0]])
     triggers, columns = cam.track(points)

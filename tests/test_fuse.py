@@ -1,4 +1,4 @@
-"""``ici fuse`` (seed 001): the fault predictor, fusion on the simulated orthogonal rig against its ground
+"""``ici fuse`` (Meier et al. 2014): the fault predictor, fusion on the simulated orthogonal rig against its ground
 truth, the baseline-ratio and transposition conventions, and one-line errors."""
 
 from __future__ import annotations
@@ -102,24 +102,24 @@ def test_fusion_on_the_orthogonal_rig(orthogonal_matches):
     # each pair fails on the structures parallel to its baseline; fusion takes them from the other pair
     assert _mean_error(fused, truth, on_h) < 0.30 * _mean_error(h.disparity, truth, on_h)
     assert _mean_error(fused, truth, on_v) < 0.25 * _mean_error(v.disparity, truth, on_v)
-    # and beats both baselines of seed 001 there
+    # and beats both baselines of Meier et al. 2014 there
     for method in ("average", "lowest-score"):
         other = fuse(pairs, method=method).disparity
         assert _mean_error(fused, truth, on_h | on_v) < 0.5 * _mean_error(other, truth, on_h | on_v)
-    # well-textured areas (25 px from any structure): no worse than either pair (seed 001's brush experiment)
+    # well-textured areas (25 px from any structure): no worse than either pair (Meier et al.'s brush experiment)
     far = both & (cv2.dilate((horizontal | vertical).astype(np.uint8), np.ones((51, 51), np.uint8)) == 0)
     assert far.sum() > 10000
     assert _mean_error(fused, truth, far) <= min(_mean_error(h.disparity, truth, far),
                                                  _mean_error(v.disparity, truth, far))
 
 
-@pytest.mark.xfail(reason="issue 6 target: 0.27× measured with the seed's constants (docs/benchmarks.md); the "
+@pytest.mark.xfail(reason="target: 0.27× measured with the seed's constants (docs/benchmarks.md); the "
                           "vertical pair's own fattening of thin bars is the floor", strict=False)
 def test_fusion_target_on_horizontal_structures(orthogonal_matches):
     h, v, truth, both, horizontal, _ = orthogonal_matches
     fused = fuse([PairMaps("h", h.disparity, h.score, "horizontal"), PairMaps("v", v.disparity, v.score, "vertical")])
     on_h = horizontal & both
-    assert _mean_error(fused.disparity, truth, on_h) <= 0.25 * _mean_error(h.disparity, truth, on_h)  # issue 6
+    assert _mean_error(fused.disparity, truth, on_h) <= 0.25 * _mean_error(h.disparity, truth, on_h)  # the target for thin structures
 
 
 def _rig_calibration(path, *, vertical_baseline=60.0, transposed=False):

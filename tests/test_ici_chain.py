@@ -66,10 +66,10 @@ def _measure(heightmap, objects):
 def test_steps_and_coins_of_the_default_sample(chain):
     work, heights, objects = chain
     regions = _measure(heights["calibrated"], objects)
-    # issue 5: staircase step heights within 10 µm RMS (truth: objects.json, 0.5 … 2.5 mm above the stage)
+    # staircase step heights within 10 µm RMS (truth: objects.json, 0.5 … 2.5 mm above the stage)
     errors = [regions[f"step_{s['height_mm']}"]["median_um"] - 1000 * s["height_mm"] for s in objects["steps"]]
     assert np.sqrt(np.mean(np.square(errors))) <= 10.0
-    # coin thickness within 1 % (10 c: 1.93 mm, 2 c: 1.67 mm; seed 000), measured against the stage beside it
+    # coin thickness within 1 % (10 c: 1.93 mm, 2 c: 1.67 mm; Blaschitz et al. (AIT ICI)), measured against the stage beside it
     for coin in objects["coins"]:
         coin_top = regions[f"coin_{coin['name']}"]["median_um"]
         stage = regions[f"stage_{coin['name']}"]["median_um"]
@@ -78,7 +78,7 @@ def test_steps_and_coins_of_the_default_sample(chain):
 
 @pytest.mark.slow
 def test_uncalibrated_is_clearly_worse(chain):
-    # seed 000's comparison: without the lens and transport correction the sample's 2° skew ruins the match
+    # Blaschitz et al.'s comparison: without the lens and transport correction the sample's 2° skew ruins the match
     work, heights, objects = chain
     calibrated = _measure(heights["calibrated"], objects)
     uncalibrated = _measure(heights["uncalibrated"], objects)

@@ -79,7 +79,7 @@ def test_empty_cloud_and_bad_file(tmp_path):
 
 
 def test_matched_points_are_within_half_a_percent_of_the_rendered_depth():
-    # issue 6: points within 0.5 % of the GT depth where the disparity is right; the sample's ideal rectified
+    # points within 0.5 % of the GT depth where the disparity is right; the sample's ideal rectified
     # pair, matched as `make demo` does; GT depth = f·B/d_GT from the ray-cast depth (ground_truth/scene.json)
     import cv2
     import json

@@ -24,7 +24,7 @@ def test_sample_data_passes_inspect():
 
 def test_sample_data_size_budget():
     total = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
-    assert total <= 25 * 1024 * 1024  # issue 2: sample_data/ at most 25 MB
+    assert total <= 25 * 1024 * 1024  # sample_data/ at most 25 MB
 
 
 @pytest.mark.slow

@@ -77,7 +77,7 @@ def small_ici():
 
 
 def test_ici_rendered_track_follows_the_camera_model(small_ici):
-    # issue 2: the rendered track of a stage point follows the model's prediction to 0.01 px.
+    # the rendered track of a stage point follows the model's prediction to 0.01 px.
     # The renderer casts rays through the inverted distortion; the model projects forward and solves
     # for the trigger: independent paths that must agree on where every rendered point is recorded.
     p, cam, hits, n_triggers = small_ici

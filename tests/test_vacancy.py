@@ -1,4 +1,4 @@
-"""``ici vacancy`` (seed 002): prism membership, ray evidence, the five-point upgrade, the probability model,
+"""``ici vacancy`` (Wah 2014): prism membership, ray evidence, the five-point upgrade, the probability model,
 the default sample against its true occupancy, and bad spaces files."""
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def sample_run(tmp_path_factory):
 
 
 def test_default_sample_dense_is_all_correct(sample_run):
-    # issue 7: 100 % correct statuses on the default sample; truth from the simulator (ground_truth/occupancy.json)
+    # 100 % correct statuses on the default sample; truth from the simulator (ground_truth/occupancy.json)
     S, out, summary = sample_run
     truth = json.loads((S / "ground_truth" / "occupancy.json").read_text())["status"]
     assert summary["results"]["status"] == truth
@@ -182,7 +182,7 @@ def test_spaces_of_the_sample_parse():
 
 
 def test_uncalibrated_rig_with_known_lenses_is_within_five_percent():
-    # issue 7: median relative 3-D error ≤ 5 % with five well-spread GT points; GT = the ray-cast depth of the
+    # median relative 3-D error ≤ 5 % with five well-spread GT points; GT = the ray-cast depth of the
     # sample's scene (rebuilt from its seed) at the matched left pixels
     from conftest import REPO
 

@@ -63,7 +63,7 @@ class Chessboard:
         """The classic detector + cornerSubPix, falling back to the sector-based detector.
 
         The classic one finds the board in every image of OpenCV's stereo set where the sector-based
-        one misses two of 13 (NOTES.md §5); the fallback catches what the classic one misses.
+        one misses two of 13; the fallback catches what the classic one misses.
         """
         import cv2
 

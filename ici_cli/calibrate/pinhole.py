@@ -197,7 +197,7 @@ def calibrate_pair(reference: dict[str, Detection], other: dict[str, Detection],
 
     With ``joint`` the intrinsics are refined too, but the joint result is kept only if it does not
     move the baseline by more than 2 % or raise the RMS (a joint run has converged to a wrong baseline
-    before, NOTES.md §5); otherwise the fixed-intrinsics result stands. Returns the pair, the rejected
+    before); otherwise the fixed-intrinsics result stands. Returns the pair, the rejected
     frames, and the (possibly refined) cameras.
     """
     import cv2

@@ -1,4 +1,4 @@
-"""The multi-line-scan camera over a transport stage (seed 000; ``docs/geometry.md``).
+"""The multi-line-scan camera over a transport stage (Blaschitz et al., AIT ICI; ``docs/geometry.md``).
 
 An area sensor of which only a few rows v_1..v_L are read out at every trigger. Objects ride a stage
 that moves them by ``step_mm`` along the unit vector ``transport_direction`` t (camera frame) per trigger:

@@ -1,5 +1,5 @@
 """``ici fuse H_DIR V_DIR [MORE_DIRS...] --calib calib.json -o OUTDIR``: fuse the matches of pairs that
-share a reference camera (seed 001's orthogonal stereo).
+share a reference camera (Meier et al.'s orthogonal stereo).
 
 Each input is an ``ici match`` output folder (disparity.tif + score.tif) of one named pair of the rig,
 in the order of ``--pairs``. A vertical pair matched with ``--vertical`` is already in the reference
@@ -67,14 +67,14 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
 @click.option("--pairs", "pair_names", type=ListOf(str), default=None,
               help="Pair names, one per MATCH_DIR in order (default: horizontal,vertical).")
 @click.option("--method", type=click.Choice(list(METHODS)), default="fault",
-              help="fault: seed 001's failure prediction; average: score-weighted average; lowest-score.")
+              help="fault: Meier et al.'s failure prediction; average: score-weighted average; lowest-score.")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @overwrite_option
 @click.pass_context
 def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, overwrite, **values):
     """Fuse the disparity maps of two (or more) pairs that share the reference camera.
 
-    Per pixel the pair least likely to have failed (seed 001: a fault score from the gradient of the
+    Per pixel the pair least likely to have failed (Meier et al. 2014: a fault score from the gradient of the
     SGM score image across the epipolar line), averaged with the pairs that agree with it.
     """
     import numpy as np

@@ -21,11 +21,11 @@ COMMANDS = {
     "calibrate": ("ici_cli.cli.calibrate:calibrate", "Calibrate rigs and the line-scan transport; import/export."),
     "rectify": ("ici_cli.cli.rectify:rectify", "Rectify pairs and line-scan stacks with a calibration."),
     "match": ("ici_cli.cli.match:match", "Disparity of a rectified pair or of several views (SGM)."),
-    "fuse": ("ici_cli.cli.fuse:fuse", "Fuse the disparities of pairs with perpendicular baselines (seed 001)."),
+    "fuse": ("ici_cli.cli.fuse:fuse", "Fuse the disparities of pairs with perpendicular baselines (Meier et al. 2014)."),
     "evaluate": ("ici_cli.cli.evaluate:evaluate", "Score a disparity map against ground truth."),
     "export-pointcloud": ("ici_cli.cli.export:export_pointcloud", "Point clouds and depth/height maps from disparity."),
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
-    "vacancy": ("ici_cli.cli.vacancy:vacancy", "Which parking spaces are free, from 3-D points per space (seed 002)."),
+    "vacancy": ("ici_cli.cli.vacancy:vacancy", "Which parking spaces are free, from 3-D points per space (Wah 2014)."),
     "run": ("ici_cli.cli.run:run", "Run a pipeline over capture folders into a workspace (batch, cron)."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
 }

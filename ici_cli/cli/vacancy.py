@@ -1,4 +1,4 @@
-"""``ici vacancy``: which parking spaces are free (seed 002), and ``ici vacancy fit`` for its model.
+"""``ici vacancy``: which parking spaces are free (Wah 2014), and ``ici vacancy fit`` for its model.
 
 ``ici vacancy --spaces spaces.json (--cloud CLOUD.ply | --pair LEFT RIGHT --calib calib.json) -o OUTDIR``
 writes OUTDIR/vacancy.json and vacancy.csv (per space: id, permit, points inside, normalised count, visible

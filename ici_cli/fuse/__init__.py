@@ -1,4 +1,4 @@
-"""Fusion of the disparity maps of several stereo pairs that share a reference camera (seed 001).
+"""Fusion of the disparity maps of several stereo pairs that share a reference camera (Meier et al. 2014).
 
 A line parallel to a pair's epipolar line cannot be matched by that pair, and SGM reports the wrong
 match with an excellent score; a pair with a perpendicular baseline sees the same line across its
@@ -41,7 +41,7 @@ class PairMaps:
 
 @dataclass(frozen=True)
 class FuseParameters:
-    """The constants of seed 001, section V (defaults are the paper's)."""
+    """The constants of Meier et al. 2014, section V (defaults are the paper's)."""
 
     score_sigma: float = 3.0  # px; Gaussian on the score image, to the scale of the median-filtered depth map
     sobel_size: int = 7  # px; 1-D Sobel derivative across the epipolar line

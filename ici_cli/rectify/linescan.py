@@ -1,4 +1,4 @@
-"""Virtual-image-plane rectification of a multi-line-scan stack (seed 000, slides 9–14; docs/geometry.md).
+"""Virtual-image-plane rectification of a multi-line-scan stack (Blaschitz et al., AIT ICI slides 9–14; docs/geometry.md).
 
 Rotate the camera about its centre onto a virtual image plane I' parallel to the transport t, with
 the least rotation and the same focal length: rows of R are x' = y' × z', y' = t,
@@ -76,7 +76,7 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
     """Compute the rectification of a line-scan camera (once per calibration; cheap to store).
 
     With ``calibrated=False`` the rig is taken as ideal (no distortion, t = (0, 1, 0)): the comparison
-    of seed 000's 'uncalibrated' result.
+    of Blaschitz et al.'s 'uncalibrated' result.
     """
     if cam.stage_plane is None:
         raise ValueError("the calibration has no stage plane; calibrate the transport first")

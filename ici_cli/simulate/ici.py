@@ -24,7 +24,7 @@ from ici_cli.simulate import Sample, register
 from ici_cli.simulate.boards import Checkerboard, board_poses, render_board_views, rotation
 from ici_cli.simulate.render import Hits, Material, Scene, box, cylinder, quad, to_uint8
 
-#: euro cent coins (seed 000, slide 21): diameter and thickness in mm
+#: euro cent coins (Blaschitz et al., AIT ICI slide 21): diameter and thickness in mm
 COINS = {"10c": (19.75, 1.93), "2c": (18.75, 1.67)}
 
 

@@ -1,6 +1,6 @@
 """``orthogonal``: a 2×2 rig (reference, right, bottom) looking at thin horizontal and vertical structures.
 
-The failure case of single-baseline stereo (seed 001): a structure parallel to a pair's baseline has
+The failure case of single-baseline stereo (Meier et al. 2014): a structure parallel to a pair's baseline has
 no texture along the epipolar line, so that pair matches it wrongly with a good score, while the
 perpendicular pair sees it well. Structures are uniform (no texture), the background is textured.
 

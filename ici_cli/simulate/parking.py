@@ -2,7 +2,7 @@
 
 Ground frame (mm): x along the rows of spaces, y into the lot, z up; z = 0 is the asphalt. Two rows
 of spaces face each other across a lane; box-shaped cars (body + cabin) of varied sizes stand in
-some spaces, and from the high oblique viewpoint the near row hides much of the far row (seed 002's
+some spaces, and from the high oblique viewpoint the near row hides much of the far row (Wah's
 car-on-car occlusion). The calibration's rig carries the ``ground`` frame
 (X_reference = R · X_ground + t), so a spaces file in the ground frame can be used directly.
 

@@ -1,4 +1,4 @@
-"""Parking-space occupancy from 3-D points (seed 002): each space is a prism over its ground footprint, and
+"""Parking-space occupancy from 3-D points (Wah 2014): each space is a prism over its ground footprint, and
 the points a stereo pair reconstructs inside it decide whether a car stands there.
 
 Frames and units: the spaces' frame (``ground``: x, y on the ground, z up; or ``camera``: the reference

@@ -1,4 +1,4 @@
-"""3-D points of a parking lot from a raw stereo pair, three ways (seed 002):
+"""3-D points of a parking lot from a raw stereo pair, three ways (Wah 2014):
 
 * ``dense_points``: the project's own steps, rectify → match (SGM, no hole filling: a filled pixel is a
   guess, and a guessed point inside a prism would count as a car) → points from Q;

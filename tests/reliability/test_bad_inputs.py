@@ -1,4 +1,4 @@
-"""The reliability suite (issue 8): every case is a broken input to a real command, and must end with a
+"""The reliability suite: every case is a broken input to a real command, and must end with a
 non-zero exit code, one line of error naming the file and the problem, and no output at all.
 
 Each case is (name, setup) where ``setup(d, good)`` breaks a copy of valid inputs in the folder ``d`` and returns
