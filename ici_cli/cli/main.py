@@ -147,8 +147,12 @@ class IciGroup(click.Group):
             ctx.exit(int(ExitCode.USAGE_OR_INPUT))
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
+        except Terminated as stop:
+            # cron, systemd and CI stop jobs with SIGTERM: the with-blocks have removed what was staged
+            click.echo(f"ici: stopped by {stop.name}; no partial output was left", err=True)
+            ctx.exit(128 + stop.signum)
         except KeyboardInterrupt:
-            click.echo("ici: interrupted", err=True)
+            click.echo("ici: interrupted; no partial output was left", err=True)
             ctx.exit(130)
         except BrokenPipeError:
             # the reader went away (`ici ... | head`): stop quietly, as a SIGPIPE would
@@ -167,6 +171,33 @@ class IciGroup(click.Group):
             report_error(ctx, RuntimeError(f"internal error: {type(error).__name__}: {error} "
                                            "(run with --debug for the traceback)"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C, so every staged output folder is removed."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(signum)
+        self.signum = signum
+        self.name = signal.Signals(signum).name
+
+
+def _stop_on_signals() -> None:
+    """Turn SIGTERM and SIGHUP into :class:`Terminated` in the main thread (the default would kill the process
+    with its staging folders still on disk)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return  # signals can only be caught there
+
+    def stop(signum, frame):
+        raise Terminated(signum)
+
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, stop)
 
 
 def _debug(ctx: click.Context) -> bool:
@@ -213,6 +244,7 @@ def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config:
 
 def main() -> None:
     """Console-script entry point."""
+    _stop_on_signals()
     cli.main(prog_name="ici")
 
 

@@ -171,3 +171,23 @@ def test_mutated_valid_files_never_crash_a_reader(tmp_path, name, data):
     if name == "capture.tif":
         path.with_suffix(".json").write_text('{"sensor_rows": [100, 200, 300]}')
     _check(_readers()[name], path)
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_leave_no_staging_folder(tmp_path, signame):
+    """cron, systemd and CI stop a job with SIGTERM (a closed terminal sends SIGHUP): the command says so, exits
+    128 + the signal's number and leaves neither the output nor its hidden staging folder."""
+    import signal
+    import time
+
+    number = getattr(signal, signame)
+    process = subprocess.Popen([sys.executable, "-m", "ici_cli", "simulate", "ici", str(tmp_path / "out")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any(p.name.startswith(".out.tmp-") for p in tmp_path.iterdir()):
+        time.sleep(0.05)  # stop it once it is writing
+    process.send_signal(number)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 128 + number, stderr
+    assert f"stopped by {signame}" in stderr and "Traceback" not in stderr
+    assert list(tmp_path.iterdir()) == []
