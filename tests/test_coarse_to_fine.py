@@ -182,3 +182,15 @@ def test_height_options_need_the_rectified_sidecar(tmp_path):
                                       "-o", str(tmp_path / "m")])
     assert result.exit_code == 2
     assert "rectified.json" in result.output and "stack.tif" in result.output
+
+
+def test_a_rerun_of_match_views_is_skipped(tmp_path, sample_stack):
+    """Every parameter (reference view, the stack's baselines, the heights' disparities) is known before the job
+    hash is taken, so the same command again does nothing and says so."""
+    args = ["--json", "match", "--views", str(sample_stack), "--vertical", "--height-range-mm", "-0.5,3",
+            "-o", str(tmp_path / "m")]
+    first = CliRunner().invoke(cli, args)
+    assert first.exit_code == 0, first.output
+    again = CliRunner().invoke(cli, args)
+    assert again.exit_code == 0, again.output
+    assert json.loads(again.output.strip().splitlines()[-1])["status"] == "skipped"
