@@ -140,3 +140,18 @@ def test_config_key_typo_in_a_top_level_command_is_refused(tmp_path):
     config.write_text("[match]\nmax_disparty = 5\n")
     result = run("--config", str(config), "match", "a.png", "b.png", "-o", str(tmp_path / "o"))
     assert result.exit_code == 2 and "[match] has no option max_disparty" in result.output
+
+
+def test_debug_shows_the_traceback_and_keeps_the_exit_code(tmp_path):
+    """--debug adds the traceback; scripts that test the exit code see the same code as without it (2: input)."""
+    import subprocess
+    import sys
+
+    missing = str(tmp_path / "missing.png")
+    plain = subprocess.run([sys.executable, "-m", "ici_cli", "match", missing, missing, "-o", str(tmp_path / "m")],
+                           capture_output=True, text=True)
+    debug = subprocess.run([sys.executable, "-m", "ici_cli", "--debug", "match", missing, missing, "-o",
+                            str(tmp_path / "m")], capture_output=True, text=True)
+    assert plain.returncode == debug.returncode == 2
+    assert "Traceback" in debug.stderr and "Traceback" not in plain.stderr
+    assert "missing.png" in debug.stderr.splitlines()[-1]

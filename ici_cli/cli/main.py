@@ -133,14 +133,12 @@ class IciGroup(click.Group):
         try:
             return super().invoke(ctx)
         except IciError as error:
-            if _debug(ctx):
-                raise
+            _traceback_if_debug(ctx)
             report_error(ctx, error, int(error.exit_code))
             ctx.exit(int(error.exit_code))
         except click.UsageError as error:
             # one line like every other error (click would print the usage block and a hint first)
-            if _debug(ctx):
-                raise
+            _traceback_if_debug(ctx)
             command = " ".join(part for part in (error.ctx.command_path if error.ctx else "ici").split()[1:])
             hint = f" (see: ici {command} --help)" if command else ""
             report_error(ctx, RuntimeError(error.format_message() + hint), int(ExitCode.USAGE_OR_INPUT))
@@ -161,13 +159,11 @@ class IciGroup(click.Group):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             ctx.exit(141)
         except MemoryError as error:
-            if _debug(ctx):
-                raise
+            _traceback_if_debug(ctx)
             report_error(ctx, MemoryError(f"out of memory ({error}); lower --max-memory or the image size"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
         except Exception as error:  # an internal error: still one line, the traceback only with --debug
-            if _debug(ctx):
-                raise
+            _traceback_if_debug(ctx)
             report_error(ctx, RuntimeError(f"internal error: {type(error).__name__}: {error} "
                                            "(run with --debug for the traceback)"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
@@ -200,6 +196,14 @@ def _stop_on_signals() -> None:
         signal.signal(signum, stop)
 
 
+def _traceback_if_debug(ctx: click.Context) -> None:
+    """With --debug, the traceback on stderr before the one-line error; the exit code stays the same."""
+    if _debug(ctx):
+        import traceback
+
+        traceback.print_exc(file=sys.stderr)
+
+
 def _debug(ctx: click.Context) -> bool:
     settings = ctx.find_object(Settings)
     return bool(settings and settings.debug)
@@ -225,7 +229,7 @@ def configure_logging(verbosity: int) -> None:
 @click.option("--json", "json_output", is_flag=True, help="Print one machine-readable JSON summary on stdout.")
 @click.option("--config", type=click.Path(dir_okay=False), callback=_load_config, is_eager=True,
               expose_value=True, help="TOML file with one table of option defaults per subcommand.")
-@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.option("--debug", is_flag=True, help="Show the traceback above the one-line error (same exit code).")
 @click.pass_context
 def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config: str | None, debug: bool) -> None:
     """Calibrated 3-D measurements from inspection cameras.
