@@ -111,6 +111,20 @@ def test_inspect_reports_and_detects_a_changed_output(tmp_path):
     assert "right.png: differs from its manifest" in result.output
 
 
+def test_inspect_says_missing_and_takes_a_single_file(tmp_path):
+    out = tmp_path / "orth"
+    assert run("simulate", "orthogonal", str(out), *SMALL).exit_code == 0
+    result = run("inspect", str(out / "right.png"))  # one file: read, and checked against its folder's manifest
+    assert result.exit_code == 0, result.output
+    (out / "right.png").write_bytes((out / "bottom.png").read_bytes())
+    result = run("inspect", str(out / "right.png"))
+    assert result.exit_code == 2 and "right.png: differs from its manifest" in result.output
+    (out / "bottom.png").unlink()
+    result = run("inspect", str(out))
+    assert result.exit_code == 2
+    assert "bottom.png: missing" in result.output and "bottom.png: differs" not in result.output
+
+
 def test_inspect_names_an_unreadable_file(tmp_path):
     out = tmp_path / "orth"
     assert run("simulate", "orthogonal", str(out), *SMALL).exit_code == 0

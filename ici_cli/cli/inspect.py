@@ -46,24 +46,32 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
     """Report of one folder: (facts, report lines, problems)."""
     from ici_cli.errors import IciError
     from ici_cli.io.capture import read_capture
-    from ici_cli.io.images import IMAGE_SUFFIXES, TIFF_SUFFIXES, read_image
+    from ici_cli.io.images import IMAGE_SUFFIXES, TIFF_SUFFIXES, read_image, read_stack_shape, read_tiff
     from ici_cli.io.manifest import read_manifest, sha256_file
     from ici_cli.io.maps import read_map
 
     facts: dict = {"path": str(folder)}
     lines = [f"{folder}"]
     problems: list[str] = []
-    manifest = read_manifest(folder)
+    manifest = read_manifest(folder) if folder.is_dir() else None
+    if folder.is_file():  # one file: its own checks, and its entry in the manifest of its folder
+        entry = (read_manifest(folder.parent) or {}).get("outputs", {}).get(folder.name)
+        if entry is not None and sha256_file(folder) != entry.get("sha256"):
+            problems.append(f"{folder}: differs from its manifest (sha256)")
     if manifest:
-        changed = [rel for rel, entry in manifest.get("outputs", {}).items()
-                   if not (folder / rel).is_file() or sha256_file(folder / rel) != entry.get("sha256")]
+        outputs = manifest.get("outputs", {})
+        missing = [rel for rel in outputs if not (folder / rel).is_file()]
+        changed = [rel for rel, entry in outputs.items()
+                   if rel not in missing and sha256_file(folder / rel) != entry.get("sha256")]
         facts["manifest"] = {"command": manifest.get("command"), "version": manifest.get("version"),
-                             "outputs": len(manifest.get("outputs", {})), "changed": changed}
+                             "outputs": len(outputs), "changed": changed, "missing": missing}
+        state = ", ".join(part for part in (f"{len(changed)} changed since written" if changed else "",
+                                            f"{len(missing)} missing" if missing else "") if part) or "all intact"
         lines.append(f"  manifest      ici {manifest.get('command')} (version {manifest.get('version')}), "
-                     f"{len(manifest.get('outputs', {}))} outputs, "
-                     + ("all intact" if not changed else f"{len(changed)} changed since written"))
+                     f"{len(outputs)} outputs, {state}")
+        problems += [f"{folder / rel}: missing (its manifest lists it)" for rel in missing]
         problems += [f"{folder / rel}: differs from its manifest (sha256)" for rel in changed]
-    if (folder / "calibration.json").exists():
+    if folder.is_dir() and (folder / "calibration.json").exists():
         try:
             calibration = _describe_calibration(folder / "calibration.json")
             facts["calibration"] = calibration
@@ -75,16 +83,22 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
             lines.append("  calibration   " + "; ".join(parts))
         except IciError as error:
             problems.append(str(error))
-    images, maps, captures = 0, 0, []
+    images, maps, stacks, captures = 0, 0, 0, []
     sizes = set()
-    for path in sorted(p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".")):
+    files = [folder] if folder.is_file() else folder.rglob("*")
+    for path in sorted(p for p in files if p.is_file() and not p.name.startswith(".")):
         suffix = path.suffix.lower()
         try:
             if suffix in TIFF_SUFFIXES and path.with_suffix(".json").exists():
                 capture = read_capture(path)
-                captures.append({"file": str(path.relative_to(folder)), "views": capture.n_views,
+                captures.append({"file": path.name if folder.is_file() else str(path.relative_to(folder)),
+                                 "views": capture.n_views,
                                  "triggers": capture.n_triggers, "width": capture.width,
                                  "dtype": str(capture.images.dtype)})
+            elif suffix in TIFF_SUFFIXES and len(read_stack_shape(path)) == 3 and read_stack_shape(path)[0] > 1 \
+                    and read_stack_shape(path)[-1] != 3:
+                read_tiff(path)  # a stack of views without its sidecar: every page must still read
+                stacks += 1
             elif suffix in TIFF_SUFFIXES:
                 read_map(path)
                 maps += 1
@@ -94,11 +108,13 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
                 images += 1
         except IciError as error:
             problems.append(str(error))
-    facts.update({"images": images, "maps": maps, "captures": captures})
+    facts.update({"images": images, "maps": maps, "stacks": stacks, "captures": captures})
     if images:
         lines.append(f"  images        {images} ({', '.join(sorted(sizes))})")
     if maps:
         lines.append(f"  maps          {maps} float TIFF")
+    if stacks:
+        lines.append(f"  stacks        {stacks} multi-page TIFF without a sidecar")
     for capture in captures:
         lines.append(f"  capture       {capture['file']}: {capture['views']} views × {capture['triggers']} "
                      f"triggers × {capture['width']} px ({capture['dtype']})")
@@ -127,10 +143,10 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
 
 
 @click.command()
-@click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True))
 @click.pass_context
 def inspect(ctx: click.Context, paths: tuple[str, ...]) -> None:
-    """Check every dataset or output folder in PATHS and report what it holds.
+    """Check every dataset or output folder (or single file) in PATHS and report what it holds.
 
     Reads every image, map, capture and calibration file; checks manifests against their outputs and
     simulated ground truth against its images. Exit code 2 if anything fails.
@@ -143,7 +159,7 @@ def inspect(ctx: click.Context, paths: tuple[str, ...]) -> None:
         reports.append(facts)
         lines += folder_lines
         problems += folder_problems
-    lines.append(f"{len(paths)} folder(s) checked, " + ("no problem found" if not problems
+    lines.append(f"{len(paths)} path(s) checked, " + ("no problem found" if not problems
                                                         else f"{len(problems)} problem(s)"))
     if problems:
         for line in lines[:-1] + [f"  problem: {problem}" for problem in problems]:
