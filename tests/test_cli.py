@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -169,3 +170,17 @@ def test_debug_shows_the_traceback_and_keeps_the_exit_code(tmp_path):
     assert plain.returncode == debug.returncode == 2
     assert "Traceback" in debug.stderr and "Traceback" not in plain.stderr
     assert "missing.png" in debug.stderr.splitlines()[-1]
+
+
+def test_measure_and_vacancy_name_what_is_wrong(tmp_path):
+    """A PNG given to measure is not a height map (no advice about a --scale it lacks); one image after --pair
+    names the missing second image instead of taking -o for it."""
+    repo = Path(__file__).resolve().parents[1]
+    result = run("measure", str(repo / "sample_data" / "stereo" / "left.png"), "--roi", "a=0,0,10,10")
+    assert result.exit_code == 2
+    assert "not a height map" in result.output and "--scale" not in result.output
+    result = run("vacancy", "--spaces", str(repo / "sample_data" / "parking" / "spaces.json"), "--pair",
+                 str(repo / "sample_data" / "parking" / "left.png"), "-o", str(tmp_path / "out"))
+    assert result.exit_code == 2
+    assert "takes two images" in result.output and "No such command" not in result.output
+    assert not (tmp_path / "out").exists()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import re
 
 import click
@@ -59,6 +61,10 @@ def measure(ctx, heightmap, rois, rois_mm, reference):
 
     if not rois and not rois_mm:
         raise click.UsageError("give at least one --roi or --roi-mm")
+    if Path(heightmap).suffix.lower() not in (".tif", ".tiff", ".pfm"):
+        # a PNG would be read as a Middlebury disparity and the error would advise a --scale measure lacks
+        raise InputError("not a height map: expected a float TIFF or PFM of heights in mm (the height_map.tif "
+                         "`ici export-pointcloud` writes)", path=heightmap)
     grid = read_map_metadata(heightmap) if rois_mm else {}
     regions = dict([_roi(spec) for spec in rois] + [_roi_mm(spec, grid, heightmap) for spec in rois_mm])
     if len(regions) != len(rois) + len(rois_mm):

@@ -44,6 +44,7 @@ def _csv(decisions) -> str:
 @click.option("--cloud", type=click.Path(dir_okay=False), default=None,
               help="A point cloud (PLY/PCD) in the reference camera frame (as `ici export-pointcloud` writes it).")
 @click.option("--pair", "pair_images", nargs=2, type=click.Path(dir_okay=False), default=None,
+              callback=lambda ctx, param, value: _two_images(value),
               help="The raw LEFT RIGHT images of a calibrated pair: reconstruct the points here.")
 @click.option("--calib", "calib_path", type=click.Path(dir_okay=False), default=None,
               help="Calibration: the rig (and its ground frame) of the pair or of the cloud.")
@@ -172,6 +173,15 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
                  for permit, t in res["totals"].items()]
         lines.append(f"written to {outdir} ({summary['timings_s']})")
     emit(ctx, summary, lines)
+
+
+def _two_images(value):
+    """--pair takes two images: with one, click would take the next option (``-o``) as the second."""
+    if value and any(str(v).startswith("-") for v in value):
+        image = next((v for v in value if not str(v).startswith("-")), None)
+        raise click.BadParameter(f"takes two images, LEFT RIGHT; got {image or 'none'} and the option "
+                                 f"{next(v for v in value if str(v).startswith('-'))}", param_hint="--pair")
+    return value
 
 
 def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, prisms, frame, calib_path):
