@@ -184,3 +184,19 @@ def test_measure_and_vacancy_name_what_is_wrong(tmp_path):
     assert result.exit_code == 2
     assert "takes two images" in result.output and "No such command" not in result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_config_and_environment_errors_are_one_line_that_names_the_source(tmp_path, monkeypatch):
+    repo = Path(__file__).resolve().parents[1]
+    pair = [str(repo / "sample_data" / "stereo" / "left.png"), str(repo / "sample_data" / "stereo" / "right.png")]
+    result = run("--json", "--config", str(tmp_path / "none.toml"), "match", *pair, "-o", str(tmp_path / "m"))
+    assert result.exit_code == 2 and "Usage:" not in result.output
+    assert json.loads(result.stdout)["error"].endswith("none.toml: no such file")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[match]\np1 = "x"\n')
+    result = run("--config", str(bad), "match", *pair, "-o", str(tmp_path / "m"))
+    assert result.exit_code == 2 and f"[match] in {bad}" in result.output
+    monkeypatch.setenv("ICI_MATCH_P1", "abc")
+    result = run("match", *pair, "-o", str(tmp_path / "m"))
+    assert result.exit_code == 2 and "environment variable ICI_MATCH_P1" in result.output
+    assert len(result.output.strip().splitlines()) == 1

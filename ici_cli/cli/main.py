@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import logging
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,6 +130,21 @@ class IciGroup(click.Group):
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
 
+    def make_context(self, info_name, args, parent=None, **extra):
+        # the group's own options (--config above all) are parsed here, before invoke(): their errors too are
+        # one line, and JSON with --json, instead of click's usage block
+        try:
+            return super().make_context(info_name, list(args), parent=parent, **extra)
+        except click.UsageError as error:
+            if "--debug" in args:
+                import traceback
+
+                traceback.print_exc(file=sys.stderr)
+            context = click.Context(self, info_name=info_name, obj=Settings(json="--json" in args, debug=False,
+                                                                           verbosity=0, config=None))
+            report_error(context, RuntimeError(error.format_message()), int(ExitCode.USAGE_OR_INPUT))
+            raise click.exceptions.Exit(int(ExitCode.USAGE_OR_INPUT)) from None
+
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
@@ -141,7 +157,8 @@ class IciGroup(click.Group):
             _traceback_if_debug(ctx)
             command = " ".join(part for part in (error.ctx.command_path if error.ctx else "ici").split()[1:])
             hint = f" (see: ici {command} --help)" if command else ""
-            report_error(ctx, RuntimeError(error.format_message() + hint), int(ExitCode.USAGE_OR_INPUT))
+            report_error(ctx, RuntimeError(error.format_message() + _value_source(error) + hint),
+                         int(ExitCode.USAGE_OR_INPUT))
             ctx.exit(int(ExitCode.USAGE_OR_INPUT))
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
@@ -194,6 +211,26 @@ def _stop_on_signals() -> None:
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, stop)
+
+
+def _value_source(error: click.UsageError) -> str:
+    """Where a bad option value came from, when not the command line: the ICI_* variable or the config file."""
+    param, ctx = getattr(error, "param", None), error.ctx
+    if param is None or ctx is None or not param.name:
+        return ""
+    source = ctx.get_parameter_source(param.name)
+    if source is click.core.ParameterSource.ENVIRONMENT:
+        names = [param.envvar] if isinstance(param.envvar, str) else list(param.envvar or [])
+        if not names and ctx.auto_envvar_prefix:
+            names = [f"{ctx.auto_envvar_prefix}_{param.name.upper()}"]
+        found = next((n for n in names if n in os.environ), names[0] if names else "the environment")
+        return f" (from the environment variable {found})"
+    if source is click.core.ParameterSource.DEFAULT_MAP:
+        root = ctx.find_root()
+        config = root.meta.get("ici.config_path")
+        table = ".".join(ctx.command_path.split()[1:])
+        return f" (from [{table}] in {config})" if config else f" (from the [{table}] table)"
+    return ""
 
 
 def _traceback_if_debug(ctx: click.Context) -> None:
