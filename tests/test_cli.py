@@ -200,3 +200,20 @@ def test_config_and_environment_errors_are_one_line_that_names_the_source(tmp_pa
     result = run("match", *pair, "-o", str(tmp_path / "m"))
     assert result.exit_code == 2 and "environment variable ICI_MATCH_P1" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_verbose_logs_each_stage_with_its_time(tmp_path):
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    rectified = repo / "sample_data" / "stereo" / "ground_truth" / "rectified"
+    result = subprocess.run([sys.executable, "-m", "ici_cli", "-v", "match", str(rectified / "left.png"),
+                             str(rectified / "right.png"), "--max-disparity", "79", "-o", str(tmp_path / "m")],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert all(f"match: {stage} took" in result.stderr for stage in ("read", "match", "write"))
+    quiet = subprocess.run([sys.executable, "-m", "ici_cli", "match", str(rectified / "left.png"),
+                            str(rectified / "right.png"), "--max-disparity", "79", "-o", str(tmp_path / "q")],
+                           capture_output=True, text=True)
+    assert "took" not in quiet.stderr  # INFO only with -v

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import platform
 import sys
 import time
@@ -24,6 +25,8 @@ from ici_cli.io.atomic import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
 _LIBRARIES = ("numpy", "opencv-contrib-python-headless", "tifffile", "open3d-cpu", "open3d", "click", "tqdm")
+
+log = logging.getLogger(__name__)
 
 
 def sha256_file(path: Path | str, *, chunk: int = 1 << 20) -> str:
@@ -89,12 +92,15 @@ class Manifest:
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        """Time one stage of the command (wall clock, s)."""
+        """Time one stage of the command (wall clock, s); each stage is an INFO line (``ici -v``) as it ends."""
         start = time.perf_counter()
+        log.debug("%s: %s …", self.command, name)
         try:
             yield
         finally:
-            self.timings_s[name] = round(self.timings_s.get(name, 0.0) + time.perf_counter() - start, 4)
+            took = time.perf_counter() - start
+            self.timings_s[name] = round(self.timings_s.get(name, 0.0) + took, 4)
+            log.info("%s: %s took %.2f s", self.command, name, took)
 
     @property
     def job_hash(self) -> str:
