@@ -45,8 +45,9 @@ class SensorCoverage:
     field_radius: float
     sensor_radius: float
 
-    def covers_rows(self, rows) -> bool:
-        return min(rows) >= self.rows[0] and max(rows) <= self.rows[1]
+    def covers_rows(self, rows, *, margin_px: float = 0.0) -> bool:
+        """Whether corners were seen on every row of ``rows`` (to within ``margin_px``)."""
+        return min(rows) >= self.rows[0] - margin_px and max(rows) <= self.rows[1] + margin_px
 
     def describe(self) -> str:
         return (f"corners on rows {self.rows[0]:.0f}–{self.rows[1]:.0f}, columns {self.columns[0]:.0f}–"

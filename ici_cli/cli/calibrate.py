@@ -290,7 +290,9 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
         "intrinsics": {"rms_px": round(single.rms_px, 4), "views": len(single.per_view_rms_px),
                        "rejected": single.rejected, "not_found": missed,
                        "distortion_model": single.distortion_model, "coverage": single.coverage.describe(),
-                       "covers_sensor_rows": single.coverage.covers_rows(rows)},
+                       # a few px past the outermost corner the model holds: 5 % of the sensor's height
+                       "covers_sensor_rows": single.coverage.covers_rows(
+                           rows, margin_px=0.05 * single.camera.image_size[1])},
         "transport": {"direction": [round(float(v), 7) for v in transport.transport_direction],
                       "angle_to_sensor_columns_deg": round(angle, 4), "step_mm": round(transport.step_mm, 7),
                       "rms_px": round(transport.rms_px, 4), "line_residual_mm": round(transport.line_residual_mm, 4),
