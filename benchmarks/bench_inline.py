@@ -152,7 +152,7 @@ def accuracy(quick: bool) -> str:
             stack = work / f"{folder.name}_r" / "rectified.tif"
             ici("rectify", folder / "capture.tif", "--calib", calib, "-o", stack.parent)
             cells = [name]
-            for search, extra in (("coarse-to-fine", []), ("coarse-to-fine", ["--regularise", 200]), ("full", [])):
+            for search, extra in (("coarse-to-fine", []), ("full", [])):
                 out = work / f"{folder.name}_{search}{len(extra)}"
                 ici("match", "--views", stack, "--vertical", "--height-range-mm", HEIGHTS, "--height-step-um", 25,
                     "--search", search, *extra, "-o", out)
@@ -164,8 +164,7 @@ def accuracy(quick: bool) -> str:
             rows.append(cells)
     return ("Heights (estimated calibration, labels of 25 µm; steps above the calibrated stage plane, coins 10 c / "
             "2 c against a strip of stage just downstream), coarse-to-fine against the full search on the same stack\n\n"
-            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins",
-                     "coarse-to-fine --regularise 200: steps RMS µm", "… coins", "full: steps RMS µm",
+            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins", "full: steps RMS µm",
                      "full: coins"], rows)
             + f"\n\nCoins within 1 % with coarse-to-fine: {within} of {coins_total}")
 

@@ -52,9 +52,6 @@ HELP = {
               "(coarse-to-fine where the labels are finer than its grid).",
     "refine_iterations": "Coarse-to-fine: Gauss-Newton steps of the refinement.",
     "refine_window": "Coarse-to-fine: σ in px of the Gaussian window the refinement sums the residuals over.",
-    "regularise": "Coarse-to-fine: strength λ of the edge-aware smoothing of the refined map (fast global smoother "
-                  "guided by the reference image; 0 = off).",
-    "regularise_edge": "Coarse-to-fine: grey-level step of the reference image at which the smoothing stops.",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",

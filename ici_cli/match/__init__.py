@@ -62,11 +62,6 @@ class MatchParameters:
     search: str = "auto"
     refine_iterations: int = 2  # coarse-to-fine: Gauss-Newton steps of the refinement
     refine_window: float = 2.0  # coarse-to-fine: σ (px) of the window the refinement sums residuals over
-    # coarse-to-fine: λ of the edge-aware smoothing after the refinement, 0 = off (the default: it flattens
-    # curved surfaces, BadPix(0.07) 7.5 → 38 % on a light field at 200; on flat-topped parts 200 cuts the noise
-    # of a weakly textured stage from 37 to 8 µm)
-    regularise: float = 0.0
-    regularise_edge: float = 4.0  # coarse-to-fine: grey levels of an image edge that stops the smoothing
     baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip

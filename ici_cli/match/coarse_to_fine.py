@@ -237,20 +237,6 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     return best, residual.astype(np.float32)
 
 
-def regularised(disparity: np.ndarray, guide: np.ndarray, *, strength: float, edge_levels: float) -> np.ndarray:
-    """Edge-aware global smoothing of a refined disparity map (the ICI chain's continuous depth
-    regularisation): the fast global smoother of Min et al. 2014 (OpenCV contrib ``ximgproc``), guided by the
-    reference image. The refinement is per pixel and noisy where the texture is weak (tens of µm on a dark
-    stage); the smoother averages over the whole surface up to the image edges, which depth edges follow.
-
-    ``strength`` is its λ, ``edge_levels`` the grey-level difference (8-bit scale) that stops it."""
-    import cv2
-
-    guide8 = np.clip(np.round(np.asarray(guide, np.float32)), 0, 255).astype(np.uint8)
-    return cv2.ximgproc.fastGlobalSmootherFilter(guide8, np.ascontiguousarray(disparity, np.float32), float(strength),
-                                                 float(edge_levels))
-
-
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
                       valid: np.ndarray, params: MatchParameters) -> np.ndarray:
     """A discrete result (filled ``start``, its ``valid`` mask) refined by :func:`refine`, then the final
@@ -264,9 +250,6 @@ def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines
     disparity, _ = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
                           occlusion=params.occlusion, max_change=PAIR_CHANGE * params.disparity_step if pair else None)
-    if not pair and params.regularise > 0:
-        disparity = regularised(disparity, grey(reference), strength=params.regularise,
-                                edge_levels=params.regularise_edge)
     disparity = median_filter(disparity, params.median)
     if params.denoise == "weighted_median":
         disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)
