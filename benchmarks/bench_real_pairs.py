@@ -83,21 +83,23 @@ def accuracy(pairs) -> str:
                      "default / OpenCV", "≤ ½ OpenCV"], rows))
 
 
-def radiometric(pairs) -> str:
+def radiometric(pairs, **options) -> str:
     from ici_cli.simulate.radiometry import BETWEEN_VIEWS
 
     rows = []
     worst = 0.0
     for name, left, right, truth, mask, largest in pairs:
-        base = bad1(_match(left, right, largest).disparity, truth, mask)
+        base = bad1(_match(left, right, largest, **options).disparity, truth, mask)
         cells = [name, f"{base:.2f}"]
         for change in BETWEEN_VIEWS:
-            moved = bad1(_match(left, change(right), largest).disparity, truth, mask) - base
+            moved = bad1(_match(left, change(right), largest, **options).disparity, truth, mask) - base
             worst = max(worst, abs(moved))
             cells.append(f"{moved:+.2f}")
         rows.append(cells)
-    return ("Radiometric sweep: the right view's grey levels changed as another camera would (default matcher); "
-            "change of the dense bad-1.0 % in points\n\n"
+    which = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in options.items()) or "the default matcher"
+    return (f"Radiometric sweep: the right view's grey levels changed as another camera would ({which}); "
+            "change of the dense bad-1.0 % in points (a gain of 2 or an offset of ±40 saturates part of some "
+            "views: the texture there is lost)\n\n"
             + table(["pair", "unchanged", *[c.name for c in BETWEEN_VIEWS]], rows)
             + f"\n\nLargest change: {worst:.2f} points (target ≤ 1)")
 
@@ -165,7 +167,7 @@ def speed(repeats: int) -> str:
     ours = best(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)))
     cv = best(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
                                                               refinement="parabola"), backend="opencv"))
-    return (f"Speed on Teddy (450×375, {largest + 1} disparities, 8 paths), best of {repeats} in the same run: "
+    return (f"Speed on Teddy (450×375, disparities 0 … {largest}, 8 paths), best of {repeats} in the same run: "
             f"ici {ours:.3f} s, OpenCV SGBM-HH {cv:.3f} s, ratio {ours / cv:.2f}× (target ≤ 3×)")
 
 
@@ -175,7 +177,11 @@ def main() -> None:
         print(f"skipped: no Middlebury data at {DATA}")
         return
     quick = "--quick" in sys.argv
-    sections = [accuracy(pairs), radiometric(pairs if not quick else pairs[:2]), subpixel(), speed(3 if quick else 7)]
+    some = pairs if not quick else pairs[:2]
+    sections = [accuracy(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(),
+                speed(3 if quick else 7)]
+    if "--only-census-sweep" in sys.argv:
+        sections = [radiometric(some, cost="census")]
     print("\n\n".join(sections))
 
 

@@ -179,7 +179,11 @@ class IciGroup(click.Group):
             _traceback_if_debug(ctx)
             report_error(ctx, MemoryError(f"out of memory ({error}); lower --max-memory or the image size"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
-        except Exception as error:  # an internal error: still one line, the traceback only with --debug
+        except Exception as error:
+            if _RECEIVED:  # the signal arrived inside a C extension (an import, say), which re-raised it as its own
+                click.echo(f"ici: stopped by {Terminated(_RECEIVED[0]).name}; no partial output was left", err=True)
+                ctx.exit(128 + _RECEIVED[0])
+            # an internal error: still one line, the traceback only with --debug
             _traceback_if_debug(ctx)
             report_error(ctx, RuntimeError(f"internal error: {type(error).__name__}: {error} "
                                            "(run with --debug for the traceback)"), 1)
@@ -197,6 +201,10 @@ class Terminated(KeyboardInterrupt):
         self.name = signal.Signals(signum).name
 
 
+#: the stopping signals received so far (the handler's exception may reach us wrapped by a C extension)
+_RECEIVED: list[int] = []
+
+
 def _stop_on_signals() -> None:
     """Turn SIGTERM and SIGHUP into :class:`Terminated` in the main thread (the default would kill the process
     with its staging folders still on disk)."""
@@ -207,6 +215,7 @@ def _stop_on_signals() -> None:
         return  # signals can only be caught there
 
     def stop(signum, frame):
+        _RECEIVED.append(signum)
         raise Terminated(signum)
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
