@@ -41,6 +41,20 @@ def regions(grid, objects):
     return out
 
 
+def coin_thickness_error(grid, coin) -> float:
+    """% error of a coin's thickness measured as a user would (`ici measure --reference`): the coin's centre
+    against a strip of bare stage just downstream of it (0.5 … 5.5 mm past its edge)."""
+    from ici_cli.measure import measure
+
+    a, b = coin["centre_ab_mm"]
+    r = coin["diameter_mm"] / 2
+    boxes = {"coin": regions(grid, {"steps": [], "coins": [coin]})[coin["name"]],
+             "stage": regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
+                                                "b_range_mm": [b + r + 0.5, b + r + 5.5]}], "coins": []})["step s"]}
+    near = {x.name: x for x in measure(grid.heights, boxes, "stage")}
+    return 100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1)
+
+
 def calibrate(output: Path) -> None:
     """`ici calibrate ici` from the sample's board views, as the README's main job runs it."""
     ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
@@ -119,17 +133,7 @@ def main() -> None:
             coins = {c["name"]: 100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1)
                      for c in objects["objects"]["coins"]}
             # as a user measures a coin: its centre against a strip of bare stage just downstream (--reference)
-            relative = {}
-            for coin in objects["objects"]["coins"]:
-                a, b = coin["centre_ab_mm"]
-                r = coin["diameter_mm"] / 2
-                boxes = regions(grid, {"steps": [], "coins": []})
-                boxes["coin"] = regions(grid, {"steps": [], "coins": [coin]})[coin["name"]]
-                boxes["stage"] = regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
-                                                           "b_range_mm": [b + r + 0.5, b + r + 5.5]}],
-                                                "coins": []})["step s"]
-                near = {x.name: x for x in measure(grid.heights, boxes, "stage")}
-                relative[coin["name"]] = 100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1)
+            relative = {coin["name"]: coin_thickness_error(grid, coin) for coin in objects["objects"]["coins"]}
             truth = truth_on_grid(grid, gt, objects["height_map_grid"])
             error = grid.heights - truth
             inner = np.isfinite(error)

@@ -17,7 +17,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.bench_ici import regions  # noqa: E402
+from benchmarks.bench_ici import coin_thickness_error, regions  # noqa: E402
 from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 
@@ -63,16 +63,7 @@ def run(work: Path, skew: float, rows: int) -> list:
         # each step's median height minus the first step's (no plane extrapolated over 24 mm), against the truth
         errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - base - (s["height_mm"] - first["height_mm"])
                   for s in objects["steps"][1:]]
-        coins = []
-        for coin in objects["coins"]:
-            a, b = coin["centre_ab_mm"]
-            r = coin["diameter_mm"] / 2
-            c_boxes = {"coin": regions(grid, {"steps": [], "coins": [coin]})[coin["name"]],
-                       "stage": regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
-                                                           "b_range_mm": [b + r + 0.5, b + r + 5.5]}],
-                                               "coins": []})["step s"]}
-            near = {x.name: x for x in measure(grid.heights, c_boxes, "stage")}
-            coins.append(100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1))
+        coins = [coin_thickness_error(grid, coin) for coin in objects["coins"]]
         out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(above))):.1f}",
                     f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
                     f"{coins[0]:+.2f} % / {plane[0]:+.2f} %", f"{coins[1]:+.2f} % / {plane[1]:+.2f} %"])

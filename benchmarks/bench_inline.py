@@ -107,7 +107,7 @@ def throughput(quick: bool) -> str:
 
 def _heights(work: Path, calib: Path, match: Path, objects: dict) -> tuple[float, list[float]]:
     """Steps RMS error above the stage plane (µm) and coin thickness errors against the nearby stage (%)."""
-    from benchmarks.bench_ici import regions
+    from benchmarks.bench_ici import coin_thickness_error, regions
     from ici_cli.heights import height_map, line_scan_points
     from ici_cli.io.calibration import read_calibration
     from ici_cli.io.maps import read_map
@@ -119,15 +119,7 @@ def _heights(work: Path, calib: Path, match: Path, objects: dict) -> tuple[float
     grid = height_map(points, heights, rect.camera)
     stats = {s.name: s for s in measure(grid.heights, regions(grid, objects))}
     errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
-    coins = []
-    for coin in objects["coins"]:
-        a, b = coin["centre_ab_mm"]
-        r = coin["diameter_mm"] / 2
-        boxes = {"coin": regions(grid, {"steps": [], "coins": [coin]})[coin["name"]],
-                 "stage": regions(grid, {"steps": [{"height_mm": "s", "a_range_mm": [a - r, a + r],
-                                                    "b_range_mm": [b + r + 0.5, b + r + 5.5]}], "coins": []})["step s"]}
-        near = {x.name: x for x in measure(grid.heights, boxes, "stage")}
-        coins.append(100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1))
+    coins = [coin_thickness_error(grid, coin) for coin in objects["coins"]]
     return 1000 * float(np.sqrt(np.mean(np.square(errors)))), coins
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks.common import measure, table  # noqa: E402
+from benchmarks.common import best_of, measure, table  # noqa: E402
 
 DATA = os.environ.get("ICI_SHARED_DATA", os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data"))
 MIDDLEBURY = {"tsukuba": (16, 3.26, 3.3), "venus": (8, 1.00, 1.5), "teddy": (4, 6.02, 6.5), "cones": (4, 3.06, 3.5)}
@@ -65,15 +65,6 @@ def accuracy() -> str:
                      "OpenCV HH + our fill", "ratio to OpenCV dense", "≤ ½ OpenCV"], rows))
 
 
-def _best_of(function, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
 def speed(repeats: int) -> str:
     import cv2
 
@@ -88,11 +79,11 @@ def speed(repeats: int) -> str:
         bgr_l, bgr_r = cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR)
         match_pair(left, right, ours_params)  # warm up both
         matcher.compute(bgr_l, bgr_r)
-        t_ours = _best_of(lambda: match_pair(left, right, ours_params), repeats)
-        t_cv = _best_of(lambda: matcher.compute(bgr_l, bgr_r), repeats)
+        t_ours = best_of(lambda: match_pair(left, right, ours_params), repeats)
+        t_cv = best_of(lambda: matcher.compute(bgr_l, bgr_r), repeats)
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)
-        t_cv1 = _best_of(lambda: matcher.compute(bgr_l, bgr_r), repeats)
+        t_cv1 = best_of(lambda: matcher.compute(bgr_l, bgr_r), repeats)
         cv2.setNumThreads(threads)
         rows.append([f"numpy {paths} paths vs OpenCV {mode.upper()}", f"{t_ours * 1000:.0f}", f"{t_cv * 1000:.0f}",
                      f"{t_ours / t_cv:.2f}", f"{t_cv1 * 1000:.0f}", f"{t_ours / t_cv1:.2f}",
@@ -114,7 +105,7 @@ def scaling(repeats: int) -> str:
         l, r = cv2.resize(left, size), cv2.resize(right, size)
         params = MatchParameters(min_disparity=0, max_disparity=labels - 1)
         match_pair(l, r, params)
-        seconds = _best_of(lambda: match_pair(l, r, params), max(1, repeats // 2))
+        seconds = best_of(lambda: match_pair(l, r, params), max(1, repeats // 2))
         cells = size[0] * size[1] * labels
         rows.append([f"{size[0]}×{size[1]}", labels, f"{cells / 1e6:.1f}", f"{seconds:.3f}",
                      f"{seconds / cells * 1e9:.1f}"])

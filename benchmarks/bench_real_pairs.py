@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import table  # noqa: E402
+from benchmarks.common import best_of, table  # noqa: E402
 
 DATA = Path(os.environ.get("ICI_SHARED_DATA", ROOT.parent / "shared" / "data"))
 V2 = {"tsukuba": 16, "venus": 8, "teddy": 4, "cones": 4}  # GT scale (PROVENANCE.md)
@@ -156,17 +155,9 @@ def speed(repeats: int) -> str:
         return "Speed: skipped, no Teddy"
     _, left, right, _, _, largest = pairs["teddy"]
 
-    def best(function):
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            function()
-            times.append(time.perf_counter() - start)
-        return min(times)
-
-    ours = best(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)))
-    cv = best(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
-                                                              refinement="parabola"), backend="opencv"))
+    ours = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)), repeats)
+    cv = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
+                                                              refinement="parabola"), backend="opencv"), repeats)
     return (f"Speed on Teddy (450×375, disparities 0 … {largest}, 8 paths), best of {repeats} in the same run: "
             f"ici {ours:.3f} s, OpenCV SGBM-HH {cv:.3f} s, ratio {ours / cv:.2f}× (target ≤ 3×)")
 

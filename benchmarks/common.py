@@ -33,6 +33,16 @@ def measure(function: Callable, *args, **kwargs) -> tuple[float, float, object]:
     return elapsed, peak, result
 
 
+def best_of(function: Callable, repeats: int) -> float:
+    """The shortest wall-clock time (s) of ``repeats`` calls of ``function()`` in this process."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
 def table(headers: list[str], rows: list[list]) -> str:
     """A Markdown table."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
