@@ -55,3 +55,26 @@ class PartialFailure(IciError):
     """Some items of a batch failed; the others were written."""
 
     exit_code = ExitCode.PARTIAL_FAILURE
+
+
+#: the stopping signals (SIGTERM, SIGHUP) received so far. The command line's handler raises
+#: :class:`Terminated`; a library's bare ``except:`` (an optional import, say) may swallow that exception, so
+#: every output checks this list again before it is renamed into place.
+STOP_SIGNALS: list[int] = []
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C, so every staged output is removed."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(signum)
+        self.signum = signum
+        self.name = signal.Signals(signum).name
+
+
+def stop_if_asked() -> None:
+    """Raise :class:`Terminated` if a stopping signal arrived, even one whose exception was swallowed."""
+    if STOP_SIGNALS:
+        raise Terminated(STOP_SIGNALS[0])

@@ -94,3 +94,20 @@ def test_output_parent_that_is_a_file(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputError, match="is not a folder"):
         atomic_write_bytes(tmp_path / "file" / "x", b"x")
+
+
+def test_a_stop_that_a_library_swallowed_still_commits_nothing(tmp_path, monkeypatch):
+    """A SIGTERM whose exception a library's bare ``except:`` swallowed (an optional import, say) is still
+    honoured where an output would be renamed into place: the staged folder and file are removed."""
+    import signal
+
+    from ici_cli import errors
+
+    monkeypatch.setattr(errors, "STOP_SIGNALS", [])
+    errors.STOP_SIGNALS.append(signal.SIGTERM)
+    with pytest.raises(errors.Terminated):
+        with OutputFolder(tmp_path / "out") as out:
+            out.path("a.txt").write_text("x")
+    with pytest.raises(errors.Terminated):
+        atomic_write_bytes(tmp_path / "b.bin", b"x")
+    assert list(tmp_path.iterdir()) == []

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from ici_cli import __version__
-from ici_cli.errors import ExitCode, IciError
+from ici_cli.errors import STOP_SIGNALS, ExitCode, IciError, Terminated
 
 #: subcommand name -> "module:attribute"; modules are imported only when the command is used
 COMMANDS = {
@@ -180,29 +180,15 @@ class IciGroup(click.Group):
             report_error(ctx, MemoryError(f"out of memory ({error}); lower --max-memory or the image size"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
         except Exception as error:
-            if _RECEIVED:  # the signal arrived inside a C extension (an import, say), which re-raised it as its own
-                click.echo(f"ici: stopped by {Terminated(_RECEIVED[0]).name}; no partial output was left", err=True)
-                ctx.exit(128 + _RECEIVED[0])
+            if STOP_SIGNALS:  # the signal landed in a C extension (an import, say), which re-raised it as its own
+                click.echo(f"ici: stopped by {Terminated(STOP_SIGNALS[0]).name}; no partial output was left",
+                           err=True)
+                ctx.exit(128 + STOP_SIGNALS[0])
             # an internal error: still one line, the traceback only with --debug
             _traceback_if_debug(ctx)
             report_error(ctx, RuntimeError(f"internal error: {type(error).__name__}: {error} "
                                            "(run with --debug for the traceback)"), 1)
             ctx.exit(int(ExitCode.PROCESSING_FAILED))
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C, so every staged output folder is removed."""
-
-    def __init__(self, signum: int):
-        import signal
-
-        super().__init__(signum)
-        self.signum = signum
-        self.name = signal.Signals(signum).name
-
-
-#: the stopping signals received so far (the handler's exception may reach us wrapped by a C extension)
-_RECEIVED: list[int] = []
 
 
 def _stop_on_signals() -> None:
@@ -215,7 +201,7 @@ def _stop_on_signals() -> None:
         return  # signals can only be caught there
 
     def stop(signum, frame):
-        _RECEIVED.append(signum)
+        STOP_SIGNALS.append(signum)
         raise Terminated(signum)
 
     for signum in (signal.SIGTERM, signal.SIGHUP):

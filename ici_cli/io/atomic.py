@@ -15,7 +15,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from ici_cli.errors import InputError, OutputExists
+from ici_cli.errors import InputError, OutputExists, stop_if_asked
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,7 @@ def atomic_write(path: Path | str, write: Callable[[Path], None], *, overwrite: 
         write(tmp)
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
+        stop_if_asked()
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -151,6 +152,7 @@ class OutputFolder:
             return
         try:
             _fsync_tree(self.staging)
+            stop_if_asked()  # a stop whose exception a library swallowed: nothing is committed
             old: Path | None = None
             if self.target.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.old-", dir=self.staging.parent))
