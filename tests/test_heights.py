@@ -59,3 +59,19 @@ def test_height_map_grid(rig):
     assert np.nanmax(hm.heights) == pytest.approx(np.max(heights), rel=1e-6)
     assert np.nanmin(hm.heights) == pytest.approx(0.0, abs=1e-9)
     assert np.isfinite(hm.heights).mean() > 0.8  # one trigger per cell along, about one column per cell across
+
+
+def test_a_transport_along_the_sensor_rows_is_refused_in_one_line():
+    """A belt that runs along the sensor rows gives no time disparity between them: a degenerate rig, refused with
+    what to check, not rectified into nonsense."""
+    import dataclasses
+
+    from ici_cli.io.calibration import read_calibration
+
+    from conftest import REPO
+
+    camera = read_calibration(REPO / "sample_data" / "ici" / "calibration.json").line_scan_cameras["ici"]
+    along_rows = dataclasses.replace(camera, transport_direction=np.array([1.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="must cross the sensor rows"):
+        plan(along_rows)
+    plan(camera)  # the sample's 2° skew is fine

@@ -72,6 +72,11 @@ class LineScanRectification:
         }
 
 
+#: the largest angle between the transport and the sensor's columns that the rectification takes (beyond it the
+#: rows see the objects slide along them; 45° already costs half the parallax)
+MAX_TRANSPORT_ANGLE_DEG = 45.0
+
+
 def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibrated: bool = True) -> LineScanRectification:
     """Compute the rectification of a line-scan camera (once per calibration; cheap to store).
 
@@ -81,6 +86,14 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
     if cam.stage_plane is None:
         raise ValueError("the calibration has no stage plane; calibrate the transport first")
     views = cam.n_views
+    along_columns = abs(float(np.asarray(cam.transport_direction)[1]))
+    if along_columns < np.cos(np.radians(MAX_TRANSPORT_ANGLE_DEG)):
+        # the rows only see a point at different times when it crosses them; a belt along the rows moves it
+        # along each row instead, and there is no time disparity to measure
+        angle = float(np.degrees(np.arccos(min(along_columns, 1.0))))
+        raise ValueError(f"the transport runs {angle:.0f}° from the sensor's columns (t = "
+                         f"{np.round(cam.transport_direction, 4).tolist()}): the belt must cross the sensor rows; "
+                         "mount the camera with its rows across the belt, or check the calibration's positions")
     ref = views // 2 if reference_view is None else reference_view
     if calibrated:
         camera, t = cam.camera, cam.transport_direction
