@@ -4,7 +4,8 @@ The rectified reference view at (trigger k, column j) sees a point at depth Z' (
 Z' = Z'_stage(j) − d · fy · s / unit, d the disparity in triggers per unit baseline. Across the belt the
 image is perspective: X' = Z' · (u'_j − cu) / f; along it the sampling is the step s per trigger: the
 point at trigger k is at Y' = Z' · (v'_ref(j) − cv) / fy and was at X_k − k·s·t at trigger 0 (the object
-moves by s along t per trigger; y' = ±t, whichever keeps the virtual image unmirrored). Camera-frame points are Rᵀ · (X', Y', Z'); heights are measured from the stage plane.
+moves by s along t per trigger; y' = ±t, whichever keeps the virtual image unmirrored). Camera-frame points
+are Rᵀ · (X', Y', Z'); heights are measured from the stage plane.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification
                          f"{rectification.u_virtual.size}")
     ref = rectification.reference_view
     depth = rectification.stage_depth[None, :] - disparity * (fy * camera.step_mm / rectification.unit_px)
-    # the virtual point is depth · (x'_j, y'_j, 1) − k·s·(0, 1, 0), linear in depth and k: rotate the two
-    # directions once per column instead of every point (Rᵀ · p for row vectors is p @ R)
+    # the point at trigger 0 is depth · Rᵀ(x'_j, y'_j, 1) − k·s·t, linear in depth and k: rotate the column's
+    # direction once instead of every point (Rᵀ · p for row vectors is p @ R)
     direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
                           np.ones(width)], axis=-1) @ rectification.rotation
     along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)  # X_0 = X_k − k·s·t

@@ -71,8 +71,9 @@ def on_8bit_scale(image: np.ndarray, levels: GreyLevels) -> np.ndarray:
     return np.asarray(image, np.float32) * np.float32(levels.scale)
 
 
-def to_uint8(image: np.ndarray, levels: GreyLevels) -> np.ndarray:
-    """``image`` as uint8 grey levels (rounded, clipped): for previews, textures and 8-bit-only libraries."""
-    if image.dtype == np.uint8 and levels.scale == 1.0:
-        return image
-    return np.clip(np.round(on_8bit_scale(image, levels)), 0, 255).astype(np.uint8)
+def as_uint8(image: np.ndarray) -> np.ndarray:
+    """Grey levels already on the 8-bit scale as uint8 (rounded, clipped; uint8 unchanged): for OpenCV's
+    8-bit kernels (census comparisons, look-up tables, StereoSGBM)."""
+    if image.dtype == np.uint8:
+        return np.ascontiguousarray(image)
+    return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)

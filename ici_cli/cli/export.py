@@ -108,12 +108,12 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                     views = read_tiff(stack)
                     if views.ndim != 3 or views.shape[1:] != disparity.shape:
                         raise InputError(f"stack is {views.shape} but the disparity is {disparity.shape}", path=stack)
-                    from ici_cli.levels import grey_levels, on_8bit_scale
+                    from ici_cli.levels import as_uint8, grey_levels, on_8bit_scale
 
                     # a 12- or 16-bit capture's texture on the 8-bit scale, as the matcher saw it
                     texture = on_8bit_scale(all_in_focus(views, disparity, list(rect.baselines), rect.reference_view),
                                             grey_levels([views]))
-                    write_image(out.path("all_in_focus.png"), np.clip(np.round(texture), 0, 255).astype(np.uint8))
+                    write_image(out.path("all_in_focus.png"), as_uint8(texture))
                     colours = np.repeat(np.clip(texture / 255.0, 0, 1)[..., None], 3, axis=2)
                 grid = height_map(points, heights, rect.camera, spacing_mm=spacing_mm or None)
                 write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())

@@ -42,6 +42,11 @@ def _check_pair(folder: Path, reference: str, other: str, disparity: str, mask: 
             "pixels": error.pixels}
 
 
+def _is_stack(shape: tuple[int, ...]) -> bool:
+    """A multi-page TIFF of grey views (N, H, W), not one colour image (H, W, 3)."""
+    return len(shape) == 3 and shape[0] > 1 and shape[-1] != 3
+
+
 def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
     """Report of one folder: (facts, report lines, problems)."""
     from ici_cli.errors import IciError
@@ -95,8 +100,7 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
                                  "views": capture.n_views,
                                  "triggers": capture.n_triggers, "width": capture.width,
                                  "dtype": str(capture.images.dtype)})
-            elif suffix in TIFF_SUFFIXES and len(read_stack_shape(path)) == 3 and read_stack_shape(path)[0] > 1 \
-                    and read_stack_shape(path)[-1] != 3:
+            elif suffix in TIFF_SUFFIXES and _is_stack(read_stack_shape(path)):
                 read_tiff(path)  # a stack of views without its sidecar: every page must still read
                 stacks += 1
             elif suffix in TIFF_SUFFIXES:

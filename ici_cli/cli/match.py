@@ -60,13 +60,6 @@ HELP = {
 }
 
 
-def _stack_sidecar(files: list[Path]) -> tuple[Path, dict] | None:
-    """(path, contents) of a rectified stack's sidecar (``rectified.json``), if it has one."""
-    from ici_cli.io.capture import read_rectified_sidecar
-
-    return read_rectified_sidecar(files[0]) if len(files) == 1 else None
-
-
 def _write_result(out, result) -> dict:
     import numpy as np
 
@@ -147,11 +140,12 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
             raise click.UsageError("give either LEFT and RIGHT or --views STACK, not both")
         if backend != "numpy":
             raise click.UsageError("--views is matched by the numpy backend only")
+        from ici_cli.io.capture import read_rectified_sidecar
         from ici_cli.io.images import expand_inputs, read_stack_shape
         from ici_cli.match.stacks import disparity_range_for_heights, stack_geometry
 
         inputs = expand_inputs(views)
-        found = _stack_sidecar(inputs)
+        found = read_rectified_sidecar(inputs[0]) if len(inputs) == 1 else None  # (path, contents) of rectified.json
         sidecar = found[1] if found else None
         offsets = None
         if baselines not in (None, "regular"):
@@ -183,12 +177,13 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
             if found is None:
                 raise InputError("--height-range-mm needs the rectified.json `ici rectify` writes beside the stack",
                                  path=views)
+            step_um = height_step_um or 25.0
             try:
-                low, high, step = disparity_range_for_heights(geometry, heights, height_step_um or 25.0)
+                low, high, step = disparity_range_for_heights(geometry, heights, step_um)
             except ValueError as exc:
                 raise InputError(str(exc), path=found[0]) from exc
             values.update(min_disparity=round(low, 6), max_disparity=round(high, 6), disparity_step=round(step, 7))
-            parameters.update(height_range_mm=list(heights), height_step_um=height_step_um or 25.0)
+            parameters.update(height_range_mm=list(heights), height_step_um=step_um)
         parameters.update(reference_view=geometry.reference_view, view_baselines=list(geometry.offsets))
     params = MatchParameters(**values)
     parameters.update(values)

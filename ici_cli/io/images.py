@@ -165,7 +165,8 @@ def read_stack_shape(spec: str | Path) -> tuple[int, ...]:
                 shape = tuple(tif.series[0].shape)
         except Exception as exc:  # tifffile raises many types for corrupt files
             raise InputError(f"not a readable TIFF ({type(exc).__name__}: {exc})", path=files[0]) from exc
-        return shape if len(shape) >= 3 and shape[-1] != 3 or len(shape) == 4 else (1, *shape)
+        single_page = len(shape) == 2 or (len(shape) == 3 and shape[-1] == 3)  # (H, W) grey or (H, W, 3) colour
+        return (1, *shape) if single_page else shape
     return (len(files),)
 
 

@@ -108,14 +108,13 @@ def _spline_sample(flat: np.ndarray, row_starts: np.ndarray, x: np.ndarray, widt
     return value, slope
 
 
-#: columns per tile of the refinement: its two dozen float32 maps then stay in the processor's cache
+#: pixels per tile of the refinement: its two dozen float32 maps then stay in the processor's cache
 TILE_PIXELS = 1 << 16
 
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
-           *, low: float, high: float, iterations: int = 3, window_sigma: float = 2.0,
-           normalise_sigma: float = 3.0, occlusion: str = "sides",
-           max_change: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+           *, low: float, high: float, iterations: int = 2, window_sigma: float = 2.0,
+           normalise_sigma: float = 3.0, occlusion: str = "sides", max_change: float | None = None) -> np.ndarray:
     """Continuous refinement of ``disparity`` (H, W) px by Gauss–Newton on the views' residuals.
 
     Parameters
@@ -136,8 +135,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
     Returns
     -------
-    disparity : ndarray (H, W) float32, and ``residual`` (H, W) float32, the mean squared normalised
-    residual of the views used (0 = perfect; about 2 for unrelated images).
+    disparity : ndarray (H, W) float32
 
     The image is refined in tiles of columns with a margin that holds the largest shift and the windows'
     support, each tile in one thread: the result is the same for any number of threads and tile order.
@@ -155,20 +153,18 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     width = max(64, TILE_PIXELS // max(h, 1))
     tiles = [(x0, min(x0 + width, w)) for x0 in range(0, w, width)]
     out = np.empty((h, w), np.float32)
-    residual = np.empty((h, w), np.float32)
 
     def run(tile):
         x0, x1 = tile
         a, b = max(0, x0 - margin), min(w, x1 + margin)
-        d, r = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
+        d = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
                             sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
                             window_sigma=window_sigma, normalise_sigma=normalise_sigma, max_change=max_change)
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
-        residual[:, x0:x1] = r[:, x0 - a: x1 - a]
 
     with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
         list(pool.map(run, tiles))
-    return out, residual
+    return out
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
@@ -186,7 +182,6 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         low = np.maximum(d - np.float32(max_change), np.float32(low))
         high = np.minimum(d + np.float32(max_change), np.float32(high))
     widest = max(abs(b) for b in baselines)
-    residual = np.zeros((h, w), np.float32)
     side_of = {k: i for i, side in enumerate(sides) for k in side}
 
     def blur(a, sigma=window_sigma):
@@ -223,20 +218,18 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         if iteration == iterations:
             break
         sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n in totals]
-        jj, jr, rr = sums[0]
+        jj, jr, _ = sums[0]
         if len(sums) == 2:
             (jj1, jr1, rr1), (jj2, jr2, rr2) = sums
             only1, only2 = rr1 < SIDE_RATIO * rr2, rr2 < SIDE_RATIO * rr1
             jj = np.where(only1, jj1, np.where(only2, jj2, jj1 + jj2))
             jr = np.where(only1, jr1, np.where(only2, jr2, jr1 + jr2))
-            rr = np.where(only1, rr1, np.where(only2, rr2, 0.5 * (rr1 + rr2)))
         # a Gauss-Newton step, damped where the window has no gradient along the shifts and limited to
         # half a pixel of the widest view per step (the linearisation holds about that far)
         step = -jr / (jj + 1e-3 * widest * widest)
         d += np.clip(step, -0.5 / widest, 0.5 / widest)
         np.clip(d, low, high, out=d)
-        residual = rr
-    return best, residual.astype(np.float32)
+    return best
 
 
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
@@ -249,7 +242,7 @@ def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines
     if not np.isfinite(start).all():  # nothing valid to fill from: start in the middle of the range
         start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
     pair = len(others) == 1
-    disparity, _ = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
+    disparity = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
                           occlusion=params.occlusion, max_change=PAIR_CHANGE * params.disparity_step if pair else None)
     disparity = median_filter(disparity, params.median)

@@ -15,6 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ici_cli.levels import as_uint8
+
 COST_MAX = 127  # keeps SGM's per-path costs (cost + P2) inside uint8/int16 arithmetic with room
 
 #: name -> function(reference, other, shifts, *, window, out, cache) -> (H, W, n) uint8; ``cache`` (a dict or
@@ -79,7 +81,7 @@ def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.
     width, height = window
     if width % 2 == 0 or height % 2 == 0 or width * height - 1 > 64:
         raise ValueError(f"census window must be odd and hold at most 65 pixels, got {width}x{height}")
-    image = _to_uint8(image)
+    image = as_uint8(image)
     rx, ry = width // 2, height // 2
     padded = cv2.copyMakeBorder(image, ry, ry, rx, rx, cv2.BORDER_REPLICATE)
     h, w = image.shape
@@ -181,7 +183,7 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     ad_lut = np.round((1 - np.exp(-np.arange(256) / lambda_ad)) * half).astype(np.uint8)
     channels = 1 if np.ndim(reference) == 2 else np.shape(reference)[2]
     mean = np.full((1, channels), 1.0 / channels, np.float32)  # cv2.transform: mean over colour
-    ref8, other8 = _to_uint8(reference), _to_uint8(other)
+    ref8, other8 = as_uint8(reference), as_uint8(other)
     if census_other is None:
         ref_bits, other_bits = census_pair(grey_ref, grey_other, window, cache)
         census_shifts = shifts
@@ -215,12 +217,6 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
 
     in_two_threads(fill, range(len(shifts)))
     return volume
-
-
-def _to_uint8(image: np.ndarray) -> np.ndarray:
-    if image.dtype == np.uint8:
-        return np.ascontiguousarray(image)
-    return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
 
 
 def grey(image: np.ndarray) -> np.ndarray:

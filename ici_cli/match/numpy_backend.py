@@ -289,7 +289,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         search = dataclasses.replace(params, median=3, denoise="none", fill=True)
     else:
         search = params
-    # the refinement holds each view as values + gradient and two views' terms at a time (float32)
+    # the refinement holds every view's float32 grey levels for the strip; its own maps are per cache-sized tile
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
     timings: dict = {}

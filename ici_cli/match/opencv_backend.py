@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from ici_cli.levels import as_uint8
 from ici_cli.match import MatchParameters, MatchResult, register_backend
 from ici_cli.match.costs import census_transform, grey
 from ici_cli.match.refine import fill_holes, median_filter
@@ -65,8 +66,9 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
 
     timings = {}
     start = time.perf_counter()
-    left = _as_uint8(reference)
-    right = _as_uint8(other)
+    # grey levels already on the 8-bit scale (match_pair): no stretch, so P1/P2 mean what they do for 8 bits
+    left = as_uint8(reference)
+    right = as_uint8(other)
     matcher = sgbm_matcher(params, 3 if left.ndim == 3 else 1)
     if left.ndim == 3:
         left, right = cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR)
@@ -87,10 +89,3 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
     timings["refine"] = time.perf_counter() - start
     return MatchResult(disparity, valid, score, confidence, {k: round(v, 4) for k, v in timings.items()})
 
-
-def _as_uint8(image: np.ndarray) -> np.ndarray:
-    """Grey levels already on the 8-bit scale (``match_pair``) as the uint8 SGBM needs; no stretch, so
-    P1/P2 mean what they mean for an 8-bit pair."""
-    if image.dtype == np.uint8:
-        return image
-    return np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)

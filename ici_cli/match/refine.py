@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ici_cli.levels import as_uint8
+
 
 def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     """Lowest aggregated cost (H, W) at labels more than one away from ``best``.
@@ -129,5 +131,4 @@ def weighted_median(disparity: np.ndarray, guide: np.ndarray, *, radius: int = 7
     smoothed while depth edges that follow image edges stay sharp. NaN-free float input."""
     import cv2
 
-    guide8 = np.clip(np.round(np.asarray(guide, np.float32)), 0, 255).astype(np.uint8)
-    return cv2.ximgproc.weightedMedianFilter(guide8, np.ascontiguousarray(disparity, np.float32), radius, sigma)
+    return cv2.ximgproc.weightedMedianFilter(as_uint8(guide), np.ascontiguousarray(disparity, np.float32), radius, sigma)

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ici_cli.levels import as_uint8
+
 #: per number of paths: (y-shifts of the column sweeps, x-shifts of the row sweeps); each sweep runs
 #: forwards and backwards, so 4 paths = 2 column + 2 row sweeps, 8 = 6 + 2, 16 = 10 + 6
 PATH_SETS = {
@@ -233,7 +235,7 @@ def aggregate(costs: np.ndarray, *, paths: int = 8, penalties: SgmPenalties = Sg
     if penalties.gamma > 0:
         if image is None:
             raise ValueError("an edge-adapted P2 needs the reference image")
-        grey = np.clip(np.round(np.asarray(image, np.float32)), 0, 255).astype(np.uint8)
+        grey = as_uint8(image)
     column_shifts, row_shifts = PATH_SETS[paths]
     h, labels, w = costs.shape
     padded = np.empty((h, labels, pad[0] + w + pad[1]), np.int16)
