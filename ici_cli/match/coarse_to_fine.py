@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ici_cli.match import MatchParameters
-from ici_cli.match.costs import cost_threads
+from ici_cli.threads import worker_threads
 
 #: local contrast floor of the normalised images, grey levels: below it noise is not amplified
 CONTRAST_FLOOR = 2.0
@@ -162,7 +162,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
                             window_sigma=window_sigma, normalise_sigma=normalise_sigma, max_change=max_change)
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
 
-    with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+    with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
         list(pool.map(run, tiles))
     return out
 

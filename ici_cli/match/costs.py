@@ -9,13 +9,12 @@ between whole-pixel shifts by the caller (``ici_cli.match.numpy_backend``).
 
 from __future__ import annotations
 
-import os
-
 from collections.abc import Callable
 
 import numpy as np
 
 from ici_cli.levels import as_uint8
+from ici_cli.threads import worker_threads
 
 COST_MAX = 127  # keeps SGM's per-path costs (cost + P2) inside uint8/int16 arithmetic with room
 
@@ -32,12 +31,6 @@ def register_cost(name: str):
     return decorate
 
 
-def cost_threads() -> int:
-    """Threads for the cost loops: 2 (this machine's cores), 1 in a batch worker pinned by ``ICI_THREADS=1``
-    (`ici run --executor process|dask` runs one capture per core instead)."""
-    return 1 if os.environ.get("ICI_THREADS") == "1" else 2
-
-
 def in_two_threads(function, items) -> list:
     """Run ``function(part)`` over two halves of ``items`` in two threads (OpenCV and NumPy's bitwise
     kernels release the GIL), returning the results in order. The cost loops are per label and
@@ -45,7 +38,7 @@ def in_two_threads(function, items) -> list:
     from concurrent.futures import ThreadPoolExecutor
 
     items = list(items)
-    if len(items) < 2 or cost_threads() == 1:
+    if len(items) < 2 or worker_threads() == 1:
         return [function(items)]
     half = (len(items) + 1) // 2
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -61,7 +54,7 @@ def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int
     key = ("census", tuple(window))
     if cache is not None and key in cache:
         return cache[key], census_transform(other, window)
-    with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+    with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
         a, b = pool.map(lambda image: census_transform(image, window), (reference, other))
     if cache is not None:
         cache[key] = a

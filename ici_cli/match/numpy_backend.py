@@ -89,9 +89,9 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
         fill(groups[0])
         from concurrent.futures import ThreadPoolExecutor
 
-        from ici_cli.match.costs import cost_threads
+        from ici_cli.threads import worker_threads
 
-        with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+        with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
             list(pool.map(fill, groups[1:]))
     if params.cost_window > 1:
         box_filter_labels(volume, params.cost_window)
@@ -107,7 +107,8 @@ def _phase_volume(reference, other, shifts, phases, cost, window, cache, volume)
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from ici_cli.match.costs import cost_threads, shift_columns
+    from ici_cli.match.costs import shift_columns
+    from ici_cli.threads import worker_threads
 
     position = shifts * phases
     low = np.floor(position + 1e-9).astype(np.int64)
@@ -127,7 +128,7 @@ def _phase_volume(reference, other, shifts, phases, cost, window, cache, volume)
         cost(reference, shifted, wholes, window=window, out=out, cache=cache)
         return phase, {int(v): k for k, v in enumerate(wholes)}, out
 
-    with ThreadPoolExecutor(max_workers=cost_threads()) as pool:
+    with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
         for phase, where, out in pool.map(planes, sorted(uses)):
             for label, whole, weight in uses[phase]:
                 total[:, label, :] += out[:, :, where[whole]].astype(np.uint16) * np.uint16(weight)
