@@ -43,7 +43,7 @@ def accuracy(seeds: int) -> str:
         summary, truth = _statuses(REPO / "sample_data" / "parking", tmp / "default")
         status = summary["results"]["status"]
         ok = sum(status[i] == s for i, s in truth.items())
-        rows.append(["default sample (seed 0)", len(truth), ok, sum(v == "unknown" for v in status.values()),
+        rows.append(["default sample (random seed 0)", len(truth), ok, sum(v == "unknown" for v in status.values()),
                      f"{100 * ok / len(truth):.1f}"])
         folder = REPO / "sample_data" / "parking"
         for label, extra in (("sparse", ["--reconstruction", "sparse"]),

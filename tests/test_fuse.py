@@ -113,7 +113,7 @@ def test_fusion_on_the_orthogonal_rig(orthogonal_matches):
                                                  _mean_error(v.disparity, truth, far))
 
 
-@pytest.mark.xfail(reason="target: 0.27× measured with the seed's constants (docs/benchmarks.md); the "
+@pytest.mark.xfail(reason="target: 0.27× measured with Meier et al.'s constants (docs/benchmarks.md); the "
                           "vertical pair's own fattening of thin bars is the floor", strict=False)
 def test_fusion_target_on_horizontal_structures(orthogonal_matches):
     h, v, truth, both, horizontal, _ = orthogonal_matches

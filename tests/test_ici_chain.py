@@ -1,4 +1,4 @@
-"""Issue 5's targets on the default sample (sample_data/ici): the whole chain a user runs, from our own
+"""The line-scan chain's targets on the default sample (sample_data/ici): the whole chain a user runs, from our own
 calibration to heights in µm, against the simulator's ground truth (ground_truth/objects.json)."""
 
 from __future__ import annotations

@@ -2,13 +2,13 @@
 
 A line parallel to a pair's epipolar line cannot be matched by that pair, and SGM reports the wrong
 match with an excellent score; a pair with a perpendicular baseline sees the same line across its
-epipolar line and matches it. Seed 001 (Meier et al., section V) predicts where each pair fails from its
-SGM score image alone and takes each pixel from the pair least likely to have failed.
+epipolar line and matches it. Meier et al. (2014, section V) predict where each pair fails from its
+SGM score image alone and take each pixel from the pair least likely to have failed.
 
 Conventions: every map is (H, W) in the reference image's orientation; disparities are in px of the
 *first* pair's units (the caller scales the others by the ratio of f·B, see ``ici_cli.cli.fuse``); scores
 are our matching cost, 0 = perfect … 1 = no evidence (``ici match``'s score.tif). Methods are registered
-by name in ``METHODS``: ``fault`` (the seed's), and the two baselines it argues against, ``average``
+by name in ``METHODS``: ``fault`` (Meier et al.'s), and the two baselines the paper argues against, ``average``
 (score-weighted average of all pairs) and ``lowest-score`` (per pixel the pair with the better score).
 """
 
@@ -78,7 +78,7 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def fault_score(score: np.ndarray, epipolar: str, params: FuseParameters = FuseParameters()) -> np.ndarray:
-    """Seed 001's epipolar fault hypothesis f (H, W) ≥ 0 from one pair's score image.
+    """Meier et al.'s epipolar fault hypothesis f (H, W) ≥ 0 from one pair's score image.
 
     SGM does not smooth across strong gradients, and a wrong match propagated along an epipolar-parallel
     line leaves a line in the score image; its edges are gradients *across* the epipolar line. So: blur the
@@ -139,7 +139,7 @@ def register_method(name: str):
 
 @register_method("fault")
 def fuse_by_fault(pairs: list[PairMaps], params: FuseParameters = FuseParameters()) -> FusedMaps:
-    """Seed 001: per pixel the pair with the lowest fault score f; where other pairs agree with it within
+    """Meier et al. 2014: per pixel the pair with the lowest fault score f; where other pairs agree with it within
     ``agreement`` (relative), the score-weighted average of the agreeing pairs (this raises recall on weak
     texture). Final score c = m + s·f of the chosen pair (for an average: the weighted mean of m, plus s·f of
     the chosen pair). A pair whose disparity is invalid at a pixel is never chosen there.
@@ -168,7 +168,7 @@ def fuse_by_fault(pairs: list[PairMaps], params: FuseParameters = FuseParameters
 
 @register_method("average")
 def fuse_by_average(pairs: list[PairMaps], params: FuseParameters = FuseParameters()) -> FusedMaps:
-    """Baseline the seed argues against: the score-weighted average of every valid pair (Denker and Umlauf)."""
+    """Baseline Meier et al. argue against: the score-weighted average of every valid pair (Denker and Umlauf)."""
     _check(pairs)
     d = np.stack([np.asarray(p.disparity, np.float64) for p in pairs])
     m = np.stack([np.nan_to_num(np.asarray(p.score, np.float64), nan=1.0) for p in pairs])
