@@ -1,8 +1,9 @@
 """``ici match``: disparity of a rectified pair, or of several views along one axis.
 
 Writes OUTDIR/disparity.tif (float32 px, dense unless --no-fill; NaN = invalid), valid.tif (255 where
-the pixel passed the checks before filling), score.tif (our matching cost at the chosen disparity,
-0 = perfect … 1 = no evidence), confidence.tif (0..1), disparity.png (preview) and manifest.json.
+the pixel passed the checks before filling), validity.tif (uint16: one bit per reason a pixel is or is not
+valid, docs/matching.md), score.tif (our matching cost at the chosen disparity, 0 = perfect … 1 = no
+evidence), confidence.tif (0..1), disparity.png (preview) and manifest.json.
 """
 
 from __future__ import annotations
@@ -65,9 +66,12 @@ def _write_result(out, result) -> dict:
 
     from ici_cli.io.images import write_tiff
     from ici_cli.io.maps import write_map, write_preview
+    from ici_cli.match.validity import legend, summary
 
     write_map(out.path("disparity.tif"), result.disparity, metadata={"units": "px", "invalid": "NaN"})
     write_tiff(out.path("valid.tif"), result.valid.astype(np.uint8) * 255)
+    if result.validity is not None:
+        write_tiff(out.path("validity.tif"), result.validity, metadata={"bits": legend()})
     write_map(out.path("score.tif"), result.score, metadata={"meaning": "matching cost at the chosen disparity, 0..1"})
     write_map(out.path("confidence.tif"), result.confidence)
     write_preview(out.path("disparity.png"), result.disparity)
@@ -75,6 +79,7 @@ def _write_result(out, result) -> dict:
     return {
         "size": [int(result.disparity.shape[1]), int(result.disparity.shape[0])],
         "valid_percent": round(100.0 * float(result.valid.mean()), 2),
+        "validity_percent": summary(result.validity) if result.validity is not None else None,
         "disparity_range_px": [round(float(np.nanmin(result.disparity)), 3), round(float(np.nanmax(result.disparity)), 3)]
         if finite.any() else None,
         "strips": result.strips,
@@ -105,10 +110,14 @@ def _write_result(out, result) -> dict:
 @click.option("--baselines", type=str, default=None,
               help="With --views: comma-separated baseline of every view, or 'regular' (view i at i − reference). "
                    "Default: the stack's own, from the rectified.json `ici rectify` writes beside it, else regular.")
+@click.option("--mask-left", type=click.Path(dir_okay=False), default=None,
+              help="Image of LEFT's pixels with data (0 = no data: never matched, no disparity even filled).")
+@click.option("--mask-right", type=click.Path(dir_okay=False), default=None,
+              help="Image of RIGHT's pixels with data (0 = no data: never taken as a match).")
 @overwrite_option
 @click.pass_context
 def match(ctx: click.Context, left, right, outdir, backend, vertical, views, reference_index, height_range_mm,
-          height_step_um, baselines, overwrite, **values) -> None:
+          height_step_um, baselines, mask_left, mask_right, overwrite, **values) -> None:
     """Compute the disparity of LEFT (reference) against RIGHT, both rectified.
 
     Or, with --views STACK, of the reference view of a stack against all its other views: the cost of
@@ -121,6 +130,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
     \b
     Examples:
       ici match left.png right.png --max-disparity 63 -o out/match
+      ici match left.png right.png --mask-left left_mask.png --mask-right right_mask.png -o out/match
       ici match --views out/rectified/rectified.tif --vertical --height-range-mm -0.5,3 -o out/heights
     """
     from ici_cli.errors import InputError
@@ -134,10 +144,13 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
             raise click.UsageError("give LEFT and RIGHT, or --views STACK")
         if height_range_mm or height_step_um:
             raise click.UsageError("--height-range-mm / --height-step-um need --views on a rectified line-scan stack")
-        inputs = [Path(left), Path(right)]
+        inputs = [Path(left), Path(right)] + [Path(m) for m in (mask_left, mask_right) if m]
+        parameters.update(mask_left=bool(mask_left), mask_right=bool(mask_right))
     else:
         if left or right:
             raise click.UsageError("give either LEFT and RIGHT or --views STACK, not both")
+        if mask_left or mask_right:
+            raise click.UsageError("--mask-left / --mask-right are for a pair (LEFT RIGHT), not --views")
         if backend != "numpy":
             raise click.UsageError("--views is matched by the numpy backend only")
         from ici_cli.io.capture import read_rectified_sidecar
@@ -193,12 +206,14 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
             if views is None:
                 reference_image = read_image(left)
                 other_image = read_image(right)
+                masks = _read_masks(mask_left, mask_right, reference_image.shape[:2])
             else:
                 stack, _ = read_stack(views, grayscale=False)
         with manifest.stage("match"):
             if views is None:
                 try:
-                    result = match_pair(reference_image, other_image, params, backend=backend, transpose=vertical)
+                    result = match_pair(reference_image, other_image, params, backend=backend, transpose=vertical,
+                                        masks=masks)
                 except ValueError as exc:
                     raise InputError(str(exc), path=f"{left}, {right}") from exc
             else:
@@ -222,6 +237,30 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                  f"{results['valid_percent']} % valid before filling, disparity {results['disparity_range_px']} px, "
                  f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
+
+
+def _read_masks(mask_left, mask_right, shape):
+    """The pair's input masks (None without any), each checked against the images' size, or a one-line error."""
+    from ici_cli.errors import InputError
+    from ici_cli.io.images import read_image
+    from ici_cli.match.validity import Masks
+
+    if not (mask_left or mask_right):
+        return None
+    found = []
+    for path in (mask_left, mask_right):
+        if path is None:
+            found.append(None)
+            continue
+        image = read_image(path)
+        if image.shape[:2] != tuple(shape):
+            raise InputError(f"mask is {image.shape[1]}x{image.shape[0]} but the images are {shape[1]}x{shape[0]}",
+                             path=path)
+        data = image.any(axis=2) if image.ndim == 3 else image != 0
+        if not data.any():
+            raise InputError("mask marks every pixel as without data (0)", path=path)
+        found.append(data)
+    return Masks(*found)
 
 
 def _given(ctx: click.Context, *names: str) -> bool:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ici_cli.levels import GreyLevels, grey_levels, on_8bit_scale
+from ici_cli.match.validity import Masks
 
 GIB = 1 << 30
 
@@ -86,12 +87,16 @@ class MatchResult:
     valid: np.ndarray
     score: np.ndarray
     confidence: np.ndarray
+    validity: np.ndarray | None = None  # uint16 code per pixel, why it is (in)valid (ici_cli.match.validity)
     timings_s: dict = field(default_factory=dict)
     strips: int = 1
     grey_levels: GreyLevels | None = None  # how the inputs' values were put on the 8-bit scale
 
 
-#: name -> function(reference, other, params) -> MatchResult
+#: the maps of a MatchResult, in its field order
+MAPS = ("disparity", "valid", "score", "confidence", "validity")
+
+#: name -> function(reference, other, params, masks=None) -> MatchResult
 BACKENDS: dict[str, Callable] = {}
 
 
@@ -126,24 +131,44 @@ def check_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
 
 
 def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters = MatchParameters(), *,
-               backend: str = "numpy", transpose: bool = False) -> MatchResult:
+               backend: str = "numpy", transpose: bool = False, masks: Masks | None = None) -> MatchResult:
     """Match a rectified pair; ``transpose`` matches a vertical pair (other camera below the reference).
 
-    Returns maps in the orientation of the input images.
+    ``masks``: where each image has data (ici_cli.match.validity.Masks, in the images' orientation).
+    Returns maps in the orientation of the input images, with the validity code of every pixel.
     """
     load_backends()
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
     if transpose:
         reference, other = _transpose(reference), _transpose(other)
+        masks = masks.transposed() if masks is not None else None
     check_pair(reference, other, params)
     levels = grey_levels([reference, other], bits=params.bit_depth)
     reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
     start = time.perf_counter()
-    result = BACKENDS[backend](reference, other, params)
+    result = BACKENDS[backend](reference, other, params, masks=masks)
+    if masks is not None and masks.other is not None:
+        # the final filters move a few pixels next to a masked band by a pixel: their match is checked again
+        from ici_cli.match.validity import BIT, mask_reasons
+
+        lands = (mask_reasons(result.disparity, Masks(None, masks.other)) != 0) & result.valid
+        result.valid = result.valid & ~lands
+        result.validity = result.validity | np.where(lands, np.uint16(BIT["masked_other"]), np.uint16(0))
+        result.confidence = np.where(lands, np.float32(0), result.confidence)
+    result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels = levels
     return _transposed_back(result) if transpose else result
+
+
+def _codes(reference: np.ndarray, result: MatchResult, params: MatchParameters) -> np.ndarray:
+    """The backend's reasons completed into every pixel's validity code (border, low texture, filled)."""
+    from ici_cli.match.costs import grey
+    from ici_cli.match.validity import validity_codes
+
+    reasons = result.validity if result.validity is not None else np.zeros(result.valid.shape, np.uint16)
+    return validity_codes(grey(reference), result.disparity, result.valid, reasons, tuple(params.census_window))
 
 
 def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
@@ -175,6 +200,7 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
     # a transposed stack is long along x (the triggers): cut its strips across x
     result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params,
                                strips_along="columns" if transpose else "rows")
+    result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels = levels
     return _transposed_back(result) if transpose else result
@@ -182,8 +208,9 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
 
 def _transposed_back(result: MatchResult) -> MatchResult:
     """Maps of a transposed (vertical) problem, returned to the orientation of the input images."""
-    for name in ("disparity", "valid", "score", "confidence"):
-        setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
+    for name in MAPS:
+        if getattr(result, name) is not None:
+            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
     return result
 
 

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ici_cli.match import MatchParameters, MatchResult, register_backend
+from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend
 from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
     fill_holes,
@@ -23,6 +23,7 @@ from ici_cli.match.refine import (
     weighted_median,
 )
 from ici_cli.match.sgm import SgmPenalties, aggregate
+from ici_cli.match.validity import BIT, Masks, invalidating, mask_costs, mask_reasons, range_reasons
 
 #: bytes per volume cell while matching: costs (1) + sum (2) + column sums (2), see sgm.aggregate
 BYTES_PER_CELL = 5
@@ -146,10 +147,14 @@ def box_filter_labels(volume: np.ndarray, size: int) -> None:
 
 
 def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, params: MatchParameters,
-                            timings: dict, *, left_right: bool = True) -> MatchResult:
+                            timings: dict, *, left_right: bool = True, baselines: tuple[float, ...] = (1.0,),
+                            masks: Masks | None = None) -> MatchResult:
     """Aggregate a cost volume and turn it into the result maps.
 
     ``left_right`` enables the left-right check (a two-view volume whose other view is the right image).
+    ``baselines`` (the views', for the range bits of the validity) and ``masks`` (a pair's input masks: masked
+    pixels are invalid, and a masked reference pixel stays without disparity after filling).
+    Sets ``validity`` to the reasons found here (ici_cli.match.validity).
     """
     labels = params.labels
     # the left-right check reads the right image's costs as a sheared view of the volume: pad it so the
@@ -165,15 +170,22 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
     timings["aggregate"] = timings.get("aggregate", 0.0) + time.perf_counter() - start
     start = time.perf_counter()
     index = subpixel(total, best) if params.subpixel else best.astype(np.float32)
-    valid = np.ones(best.shape, bool)
+    reasons = np.broadcast_to(range_reasons(best.shape[1], params.min_disparity, params.max_disparity,
+                                            list(baselines)), best.shape).copy()
     runner_up = second_best(total, best)
     if params.uniqueness > 0:
-        valid &= runner_up.astype(np.int32) * 100 > best_cost.astype(np.int32) * (100 + params.uniqueness)
+        unique = runner_up.astype(np.int32) * 100 > best_cost.astype(np.int32) * (100 + params.uniqueness)
+        reasons[~unique] |= BIT["mismatch"]
     if lr_check:
-        valid &= left_right_consistent(aggregated.padded, pad[0], best, first, int(np.ceil(params.lr_check)))
+        consistent = left_right_consistent(aggregated.padded, pad[0], best, first, int(np.ceil(params.lr_check)))
+        reasons[~consistent] |= BIT["occluded"]
     del total, aggregated
     disparity = (params.min_disparity + params.disparity_step * index).astype(np.float32)
+    reasons |= mask_reasons(disparity, masks)
+    valid = ~invalidating(reasons)
+    checked = valid
     valid = remove_speckles(disparity, valid, max_size=params.speckle_size, max_difference=params.speckle_range)
+    reasons[checked & ~valid] |= BIT["speckle"]
     confidence = np.clip(1.0 - best_cost.astype(np.float32) / np.maximum(runner_up, 1).astype(np.float32), 0, 1)
     confidence[~valid] = 0.0
     score = np.take_along_axis(costs, best[:, None, :], axis=1)[:, 0, :].astype(np.float32) / COST_MAX
@@ -189,8 +201,10 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
         if params.median > 1 and np.isfinite(filled).all():
             disparity = median_filter(filled, params.median)
         disparity = np.where(valid, disparity, np.nan)
+    if masks is not None and masks.reference is not None:
+        disparity = np.where(masks.reference, disparity, np.nan)  # no data, no disparity, even filled
     timings["refine"] = timings.get("refine", 0.0) + time.perf_counter() - start
-    return MatchResult(disparity.astype(np.float32), valid, score, confidence.astype(np.float32))
+    return MatchResult(disparity.astype(np.float32), valid, score, confidence.astype(np.float32), validity=reasons)
 
 
 def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters, *,
@@ -260,13 +274,16 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
 
 
 @register_backend("numpy")
-def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> MatchResult:
-    return match_views_numpy(reference, [other], [1.0], params)
+def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters,
+                masks: Masks | None = None) -> MatchResult:
+    return match_views_numpy(reference, [other], [1.0], params, masks=masks)
 
 
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                      params: MatchParameters, *, strips_along: str = "rows") -> MatchResult:
+                      params: MatchParameters, *, strips_along: str = "rows", masks: Masks | None = None) -> MatchResult:
     """Match the reference against one or more views with baselines relative to the pair's unit.
+
+    ``masks`` (a pair only): pixels without data, never matched (ici_cli.match.validity).
 
     Images larger than the memory budget are matched in overlapping strips of rows, or of columns with
     ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
@@ -303,26 +320,31 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         t = time.perf_counter()
         reference_part = cut(reference, start, stop)
         others_part = [cut(o, start, stop) for o in others]
+        masks_part = None if masks is None else Masks(*(None if m is None else cut(m, start, stop)
+                                                         for m in (masks.reference, masks.other)))
         if pair:
             costs = cost_volume(reference_part, others_part[0], params)
+            if masks_part is not None:
+                mask_costs(costs, params.labels, masks_part, COST_MAX)
         else:
             costs = multi_view_volume(reference_part, others_part, baselines, search, whole_shifts=fine)
         timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
-        result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair)
+        result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
+                                         baselines=tuple(baselines), masks=masks_part)
         del costs
         if fine or continuous:
             t = time.perf_counter()
             result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
                                                  result.valid, params)
+            if masks_part is not None and masks_part.reference is not None:
+                result.disparity[~masks_part.reference] = np.nan
             timings["refine_continuous"] = timings.get("refine_continuous", 0.0) + time.perf_counter() - t
         inner = slice(keep_start - start, keep_stop - start)
-        parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop)
-                                   for name in ("disparity", "valid", "score", "confidence"))))
+        parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop) for name in MAPS)))
     if len(parts) == 1:
         out = parts[0]
     else:
-        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=axis)
-                            for name in ("disparity", "valid", "score", "confidence")))
+        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=axis) for name in MAPS))
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out

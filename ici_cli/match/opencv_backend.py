@@ -14,6 +14,7 @@ from ici_cli.levels import as_uint8
 from ici_cli.match import MatchParameters, MatchResult, register_backend
 from ici_cli.match.costs import census_transform, grey
 from ici_cli.match.refine import fill_holes, median_filter
+from ici_cli.match.validity import BIT, Masks, invalidating, mask_reasons, range_reasons
 
 MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY",
          "hh4": "STEREO_SGBM_MODE_HH4"}
@@ -61,7 +62,10 @@ def census_score(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray
 
 
 @register_backend("opencv")
-def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParameters) -> MatchResult:
+def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParameters,
+                 masks: Masks | None = None) -> MatchResult:
+    """cv2.StereoSGBM on the pair. ``masks``: OpenCV has no way to leave pixels out of its costs, so masked pixels
+    are only invalidated afterwards (a masked reference pixel, a match on a masked pixel), then filled around."""
     import cv2
 
     timings = {}
@@ -76,6 +80,12 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
     timings["sgbm"] = time.perf_counter() - start
     start = time.perf_counter()
     disparity, valid = decode_sgbm(raw, matcher.getMinDisparity(), params.max_disparity)
+    reasons = np.broadcast_to(range_reasons(disparity.shape[1], params.min_disparity, params.max_disparity, [1.0]),
+                              disparity.shape).copy()
+    reasons[~valid] |= BIT["rejected"]  # SGBM does not say which of its checks failed
+    reasons |= mask_reasons(disparity, masks)
+    valid &= ~invalidating(reasons)
+    disparity = np.where(valid, disparity, np.nan).astype(np.float32)
     score = census_score(reference, other, disparity, tuple(params.census_window))
     confidence = np.where(valid, 1.0 - score, 0.0).astype(np.float32)
     if params.subpixel and params.refinement == "continuous":
@@ -86,6 +96,9 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
         disparity = refined_disparity(reference, [other], [1.0], fill_holes(disparity, valid), valid, params)
     elif params.fill:
         disparity = median_filter(fill_holes(disparity, valid), params.median)
+    if masks is not None and masks.reference is not None:
+        disparity = np.where(masks.reference, disparity, np.nan).astype(np.float32)
     timings["refine"] = time.perf_counter() - start
-    return MatchResult(disparity, valid, score, confidence, {k: round(v, 4) for k, v in timings.items()})
+    return MatchResult(disparity, valid, score, confidence, validity=reasons,
+                       timings_s={k: round(v, 4) for k, v in timings.items()})
 

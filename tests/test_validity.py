@@ -1,0 +1,151 @@
+"""What each pixel's validity means (validity.tif) and input masks: checked against the Middlebury v2 occlusion
+masks and against pairs of a real image with a known whole-pixel shift, where the geometry says which pixels can
+have a match."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from ici_cli.match import MatchParameters, match_pair
+from ici_cli.match.validity import BIT, Masks, invalidating
+
+from conftest import shared_dataset
+
+SHIFT = 12  # px, the known disparity of the shifted pairs: right(x) = left(x + SHIFT)
+
+
+def _scene(name):
+    from ici_cli.io.images import read_image
+
+    folder = shared_dataset("middlebury_v2") / name
+    # PROVENANCE.md: nonocc.png 255 = non-occluded with ground truth; all.png 255 = evaluated incl. half-occluded
+    nonocc = read_image(folder / "nonocc.png", grayscale=True) == 255
+    everything = read_image(folder / "all.png", grayscale=True) == 255
+    return read_image(folder / "imL.png"), read_image(folder / "imR.png"), nonocc, everything
+
+
+def _shifted_teddy():
+    from ici_cli.io.images import read_image
+
+    left = read_image(shared_dataset("middlebury_v2") / "teddy" / "imL.png", grayscale=True)
+    # a whole-pixel shift is exact: the right view is the left one moved by SHIFT px, its last SHIFT columns new
+    right = np.empty_like(left)
+    right[:, : -SHIFT] = left[:, SHIFT:]
+    right[:, -SHIFT:] = left[:, -1:]
+    return left, right
+
+
+@pytest.mark.parametrize("scene, disparities", [("teddy", 59), ("cones", 59), ("tsukuba", 15), ("venus", 19)])
+def test_occluded_pixels_are_the_ones_middlebury_marks_occluded(scene, disparities):
+    """The left-right check's "occluded" bit lands on Middlebury's half-occluded pixels (all.png minus nonocc.png):
+    measured 6.5-15× their share of the image, finding 48-79 % of them."""
+    left, right, nonocc, everything = _scene(scene)
+    result = match_pair(left, right, MatchParameters(max_disparity=disparities))
+    truly = everything & ~nonocc
+    flagged = (result.validity & BIT["occluded"]) != 0
+    assert truly[flagged].mean() >= 5 * truly.mean()
+    assert flagged[truly].mean() >= 0.4
+
+
+def test_the_range_bits_follow_the_geometry():
+    """With disparities 20…40 the reference columns 0…19 have no match inside the other image, 20…39 only part of
+    the range: both bits exactly there, and the first pixels are invalid (then filled)."""
+    left, right = _shifted_teddy()
+    result = match_pair(left, right, MatchParameters(min_disparity=20, max_disparity=40, lr_check=-1))
+    none = (result.validity & BIT["no_match_in_range"]) != 0
+    part = (result.validity & BIT["range_incomplete"]) != 0
+    assert none[:, :20].all() and not none[:, 20:].any()
+    assert part[:, 20:40].all() and not part[:, :20].any() and not part[:, 40:].any()
+    assert not result.valid[:, :20].any()
+    assert ((result.validity[:, :20] & BIT["filled"]) != 0).all()
+
+
+def test_filled_and_border_and_low_texture_bits():
+    left, right = _shifted_teddy()
+    left = left.copy()
+    left[150:200, 200:260] = 128  # a patch without texture
+    right[150:200, 200 - SHIFT: 260 - SHIFT] = 128
+    result = match_pair(left, right, MatchParameters(max_disparity=31))
+    codes = result.validity
+    assert np.array_equal((codes & BIT["filled"]) != 0, ~result.valid & np.isfinite(result.disparity))
+    flat = (codes & BIT["low_texture"]) != 0
+    assert flat[160:190, 210:250].all()  # inside the patch, the census window sees one grey level
+    assert flat[:, 300:].mean() < 0.2  # Teddy's textured right part
+    border = (codes & BIT["border"]) != 0  # census window 9 × 7: 4 columns and 3 rows at each edge
+    assert border[:, :4].all() and border[:3].all() and not border[3:-3, 4:-4].any()
+    assert not np.any(result.valid & invalidating(codes))  # a valid pixel carries no invalidating reason
+
+
+def test_masked_reference_pixels_have_no_disparity_even_filled():
+    left, right = _shifted_teddy()
+    mask = np.ones(left.shape, bool)
+    mask[100:140, 150:230] = False
+    for backend in ("numpy", "opencv"):
+        result = match_pair(left, right, MatchParameters(max_disparity=31), backend=backend, masks=Masks(mask, None))
+        assert np.isnan(result.disparity[~mask]).all(), backend
+        assert not result.valid[~mask].any(), backend
+        assert ((result.validity[~mask] & BIT["masked_reference"]) != 0).all(), backend
+        assert np.isfinite(result.disparity[mask]).all(), backend  # the rest is still dense
+
+
+def test_masked_pixels_of_the_other_image_are_never_a_match():
+    """A band of the right image without data: pixels whose true match lies in it lose their evidence, become
+    invalid (mostly occluded by the left-right check) instead of matching something in the band; elsewhere the
+    result is the true shift as without the mask."""
+    left, right = _shifted_teddy()
+    band = np.ones(right.shape, bool)
+    band[:, 200:240] = False
+    params = MatchParameters(max_disparity=31)
+    result = match_pair(left, right, params, masks=Masks(None, band))
+    matched_in_band = np.zeros(left.shape, bool)
+    matched_in_band[:, 200 + SHIFT: 240 + SHIFT] = True  # their true match x − SHIFT is in the band
+    inner = matched_in_band.copy()
+    inner[:, : 200 + SHIFT + 4] = inner[:, 240 + SHIFT - 4:] = False  # census window half-width
+    assert result.valid[inner].mean() < 0.1
+    x = np.arange(left.shape[1])[None, :] - np.round(result.disparity)
+    lands = (x >= 200) & (x < 240)
+    assert not np.any(result.valid & lands)
+    away = np.zeros(left.shape, bool)
+    away[10:-10, 300:420] = True
+    unmasked = match_pair(left, right, params)
+    error = np.abs(result.disparity[away] - SHIFT)
+    assert np.mean(error > 1) <= np.mean(np.abs(unmasked.disparity[away] - SHIFT) > 1) + 0.002
+
+
+def test_opencv_reports_its_invalid_pixels_as_rejected():
+    left, right = _shifted_teddy()
+    result = match_pair(left, right, MatchParameters(max_disparity=31), backend="opencv")
+    rejected = (result.validity & BIT["rejected"]) != 0
+    assert rejected.any()
+    assert np.array_equal(rejected, ~result.valid)
+
+
+def _ici(*args):
+    return subprocess.run(["ici", *map(str, args)], capture_output=True, text=True)
+
+
+def test_cli_writes_validity_and_checks_masks(tmp_path):
+    import cv2
+    import tifffile
+
+    folder = shared_dataset("middlebury_v2") / "teddy"
+    mask = np.full((375, 450), 255, np.uint8)
+    mask[100:150, 200:260] = 0
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    cv2.imwrite(str(tmp_path / "small.png"), mask[:10, :10])
+    run = _ici("match", folder / "imL.png", folder / "imR.png", "--max-disparity", 59, "--mask-left",
+               tmp_path / "mask.png", "-o", tmp_path / "m")
+    assert run.returncode == 0, run.stderr
+    with tifffile.TiffFile(tmp_path / "m" / "validity.tif") as tif:
+        codes = tif.asarray()
+        assert codes.dtype == np.uint16
+        assert "masked_reference" in tif.shaped_metadata[0]["bits"]["256"]
+    assert ((codes[100:150, 200:260] & BIT["masked_reference"]) != 0).all()
+    bad = _ici("match", folder / "imL.png", folder / "imR.png", "--mask-right", tmp_path / "small.png",
+               "-o", tmp_path / "m2")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().count("\n") == 0 and "small.png" in bad.stderr and "10x10" in bad.stderr
+    assert not (tmp_path / "m2").exists()
