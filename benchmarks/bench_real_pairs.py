@@ -1,9 +1,10 @@
 """The matcher on real pairs: Middlebury v2 and the Middlebury 2014 pairs with a right view under another
 exposure and other lighting, against OpenCV StereoSGBM (MODE_HH) in the same run; the radiometric sweep
 (gain, offset, gamma, vignetting, a lighting gradient applied to the right view); sub-pixel bias on real
-images shifted by known fractions and on a slanted plane; speed on Teddy.
+images shifted by known fractions and on a slanted plane; how well the confidence orders the errors; speed on
+Teddy.
 
-Run: .venv/bin/python benchmarks/bench_real_pairs.py [--quick]   (reads ../shared/data; skips what is absent)
+Run: .venv/bin/python benchmarks/bench_real_pairs.py [--quick | --only-confidence]   (reads ../shared/data; skips what is absent)
 """
 
 from __future__ import annotations
@@ -103,6 +104,44 @@ def radiometric(pairs, **options) -> str:
             + f"\n\nLargest change: {worst:.2f} points (target ≤ 1)")
 
 
+def sparsification_auc(confidence: np.ndarray, error: np.ndarray) -> float:
+    """Area under the sparsification curve: the bad-1.0 % of the most confident x % of the pixels, averaged over
+    x = 5, 10, … 100 % (lower is better; ties in confidence broken at random, seeded)."""
+    jitter = np.random.default_rng(0).uniform(0, 1e-6, confidence.size)
+    order = np.argsort(-(confidence + jitter), kind="stable")
+    wrong = np.cumsum(error[order] > 1.0)
+    counts = np.maximum((np.arange(1, 21) / 20 * error.size).astype(int), 1)
+    return 100.0 * float(np.mean(wrong[counts - 1] / counts))
+
+
+def confidence(pairs) -> str:
+    """How well each measure orders the pixels by their error: the default matcher's dense map, sparsified by its
+    confidence.tif (1 − best / second-best aggregated cost: the cost-curve ratio), by its score (1 − the matching
+    cost at the chosen disparity), and by the left-right difference (the pair matched the other way too)."""
+    from ici_cli.match import MatchParameters, match_pair
+
+    rows = []
+    for name, left, right, truth, mask, largest in pairs:
+        params = MatchParameters(min_disparity=0, max_disparity=largest)
+        result = match_pair(left, right, params)
+        # the right view as reference: both images mirrored, so the other camera is again on the right
+        back = match_pair(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]), params)
+        right_disparity = back.disparity[:, ::-1]
+        h, w = result.disparity.shape
+        x = np.clip(np.round(np.arange(w)[None, :] - result.disparity), 0, w - 1).astype(int)
+        difference = np.abs(result.disparity - right_disparity[np.arange(h)[:, None], x])
+        known = mask & np.isfinite(truth) & (truth > 0)
+        error = np.abs(result.disparity - truth)[known]
+        measures = [result.confidence[known], 1.0 - result.score[known], -difference[known], -error]
+        aucs = [sparsification_auc(m, error) for m in measures]
+        rows.append([name, f"{100 * np.mean(error > 1):.2f}", *[f"{a:.2f}" for a in aucs]])
+    return ("Confidence: area under the sparsification curve (bad-1.0 % of the most confident 5, 10 … 100 % of the "
+            "non-occluded pixels, averaged; lower is better) of the default matcher's dense map, by each measure; "
+            "'all pixels' is the map's bad-1 (no ordering), 'oracle' orders by the true error (the floor)\n\n"
+            + table(["pair", "all pixels", "confidence.tif (cost-curve ratio)", "score (1 − cost)",
+                     "left-right difference", "oracle"], rows))
+
+
 def shifted_pair(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) with right(x) = left(x + shift), by an exact Fourier shift of each row (band-limited,
     no interpolation kernel of ours or OpenCV's), cropped away from the wrapped border."""
@@ -169,8 +208,10 @@ def main() -> None:
         return
     quick = "--quick" in sys.argv
     some = pairs if not quick else pairs[:2]
-    sections = [accuracy(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(),
+    sections = [accuracy(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(), confidence(pairs),
                 speed(3 if quick else 7)]
+    if "--only-confidence" in sys.argv:
+        sections = [confidence(pairs)]
     if "--only-census-sweep" in sys.argv:
         sections = [radiometric(some, cost="census")]
     print("\n\n".join(sections))
