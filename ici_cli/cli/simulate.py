@@ -11,6 +11,8 @@ from pathlib import Path
 
 import click
 
+from ici_cli.errors import InputError
+
 from ici_cli.cli.common import dataclass_options, emit, overwrite_option, run_into_folder
 
 #: help texts for parameter names (shared across kinds); units are part of the name or stated here
@@ -30,6 +32,12 @@ HELP = {
     "t3": "Transport direction's depth component before normalising (stage not parallel to the sensor).",
     "transport_sign": "1: the belt carries objects towards +v (down the image); -1: towards -v.",
     "stage_roll_deg": "Stage rolled about the transport direction, degrees.",
+    "mounting": "upright, or rotated-180 (the camera turned by 180° about its optical axis over the belt).",
+    "row_order": "The capture's views in sensor-row order: ascending or descending.",
+    "sensor_rows": "The read-out sensor rows, px, comma-separated, any spacing (replaces --rows/--row-spacing-px).",
+    "lens_distortion": "The lens's k1,k2,p1,p2,k3 (replaces the default lens and --distortion; e.g. a "
+                       "narrow-field lens with strong k2: -0.25,0.4,0,0,0).",
+    "board_tilt_deg": "Largest tilt of the area-mode intrinsics board views, degrees.",
     "distance_mm": "Camera-to-stage distance, mm.",
     "step_mm": "Transport per trigger, mm.",
     "step_heights_mm": "Staircase step heights, mm, comma-separated.",
@@ -54,7 +62,10 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
 
         def work(out, manifest):
             with manifest.stage("render"):
-                sample = simulate(kind, **values)
+                try:
+                    sample = simulate(kind, **values)
+                except ValueError as exc:  # the simulators check their options while building the scene
+                    raise InputError(f"simulate {kind}: {exc}") from exc
             with manifest.stage("write"):
                 write_sample(out, sample)
             return {"kind": kind, **sample.summary}
@@ -66,7 +77,8 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
         if summary["status"] == "skipped":
             lines = [f"{outdir}: up to date (same parameters); nothing rendered"]
         else:
-            details = ", ".join(f"{k} {v}" for k, v in summary["results"].items() if k != "kind")
+            details = ", ".join(f"{k.replace('_', ' ')} {_plain(v)}" for k, v in summary["results"].items()
+                                if k != "kind")
             lines = [f"simulated {kind} into {outdir} in {took:.1f} s: {details}"]
         emit(ctx, summary, lines)
 
@@ -74,9 +86,21 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
     params += dataclass_options(parameters_type, HELP)
     params.append(overwrite_option(lambda: None).__click_params__[0])
     doc = (parameters_type.__doc__ or "").strip().splitlines()[0]
-    module_doc = (__import__(f"ici_cli.simulate.{kind}", fromlist=["x"]).__doc__ or "").strip()
+    # the module's docstring is the help: its reST literals (``x``) read as plain words on a terminal
+    module_doc = (__import__(f"ici_cli.simulate.{kind}", fromlist=["x"]).__doc__ or "").strip().replace("``", "")
     return click.Command(kind, params=params, callback=run, help=module_doc or doc,
                          short_help=module_doc.split(":")[1].strip().split(".")[0] if ":" in module_doc else doc)
+
+
+def _plain(value) -> str:
+    """A summary value in words: lists comma-separated, mappings as "name value", numbers without trailing noise."""
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_plain(v)}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return ", ".join(_plain(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
 
 
 class SimulateGroup(click.Group):

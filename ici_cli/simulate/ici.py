@@ -38,6 +38,9 @@ class IciParameters:
     skew_deg: float = 2.0  # transport direction turned across the belt
     t3: float = 0.02  # transport direction's z component before normalising (stage not parallel)
     transport_sign: int = 1  # +1: the belt carries objects towards +v in the image; −1: towards −v
+    mounting: str = "upright"  # "rotated-180": the camera turned by 180° about its optical axis over the belt
+    row_order: str = "ascending"  # the capture's views in sensor-row order, or "descending"
+    sensor_rows: tuple[float, ...] = ()  # the read-out rows, px, any spacing (replaces rows / row_spacing_px)
     stage_roll_deg: float = 0.5
     width: int = 448
     focal_px: float = 2000.0
@@ -46,6 +49,7 @@ class IciParameters:
     step_heights_mm: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5)
     noise: float = 1.0
     distortion: float = 1.0
+    lens_distortion: tuple[float, ...] = ()  # k1, k2, p1, p2, k3 of the lens (replaces the default × distortion)
     samples: int = 2  # rays per pixel across the belt (anti-aliasing)
     intrinsics_boards: int = 12
     board_tilt_deg: float = 40.0  # largest tilt of the intrinsics board views
@@ -58,15 +62,35 @@ SENSOR = (1280, 1024)
 def line_scan_camera(p: IciParameters) -> MultiLineScanCamera:
     """The true rig of the sample: sensor, read-out rows, transport, stage plane."""
     K = np.array([[p.focal_px * 1.0015, 0, SENSOR[0] / 2 + 2.3], [0, p.focal_px, SENSOR[1] / 2 - 1.7], [0, 0, 1]])
-    camera = PinholeCamera(K, np.array([-0.09, 0.16, 0.0003, -0.0002, 0.0]) * p.distortion, SENSOR)
-    spacing = p.row_spacing_px or min(100.0, 880.0 / (p.rows - 1))
-    rows = tuple(float(round(SENSOR[1] / 2 + (i - (p.rows - 1) / 2) * spacing, 3)) for i in range(p.rows))
+    if p.lens_distortion:
+        if len(p.lens_distortion) != 5:
+            raise ValueError(f"lens distortion needs k1,k2,p1,p2,k3 (5 numbers), got {len(p.lens_distortion)}")
+        distortion = np.asarray(p.lens_distortion, np.float64)
+    else:
+        distortion = np.array([-0.09, 0.16, 0.0003, -0.0002, 0.0]) * p.distortion
+    camera = PinholeCamera(K, distortion, SENSOR)
+    if p.sensor_rows:
+        rows = tuple(float(r) for r in p.sensor_rows)
+        if len(rows) < 2 or len(set(rows)) != len(rows) or not all(0 <= r <= SENSOR[1] - 1 for r in rows):
+            raise ValueError(f"sensor rows must be at least two different rows inside the sensor's 0..{SENSOR[1] - 1}")
+        rows = tuple(sorted(rows))
+    else:
+        spacing = p.row_spacing_px or min(100.0, 880.0 / (p.rows - 1))
+        rows = tuple(float(round(SENSOR[1] / 2 + (i - (p.rows - 1) / 2) * spacing, 3)) for i in range(p.rows))
+    if p.row_order not in ("ascending", "descending"):
+        raise ValueError(f"row order must be ascending or descending, got {p.row_order!r}")
+    if p.row_order == "descending":
+        rows = rows[::-1]
     skew = np.radians(p.skew_deg)
     if p.transport_sign not in (1, -1):
         raise ValueError(f"transport sign must be 1 or -1, got {p.transport_sign}")
-    t = np.array([np.sin(skew), p.transport_sign * np.cos(skew), p.t3])
+    if p.mounting not in ("upright", "rotated-180"):
+        raise ValueError(f"mounting must be upright or rotated-180, got {p.mounting!r}")
+    # turned by 180° about the optical axis, the camera sees the belt's directions with x and y negated
+    turn = np.array([-1.0, -1.0, 1.0]) if p.mounting == "rotated-180" else np.ones(3)
+    t = np.array([np.sin(skew), p.transport_sign * np.cos(skew), p.t3]) * turn
     t /= np.linalg.norm(t)
-    across = np.array([1.0, 0, 0]) - t[0] * t
+    across = np.array([turn[0], 0, 0]) - turn[0] * t[0] * t
     across /= np.linalg.norm(across)
     # roll the stage about t: Rodrigues rotation of the across axis
     angle = np.radians(p.stage_roll_deg)
@@ -196,8 +220,10 @@ def simulate_ici(p: IciParameters) -> Sample:
     # calibration captures in area mode: the full sensor, no line read-out
     board = Checkerboard((9, 6), 8.0)
     sensor_pose = {"sensor": Pose.identity()}
-    intrinsics = board_poses(rng, board, count=p.intrinsics_boards, distance_mm=(210, 290),
-                             look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32)
+    # the board as large in the image whatever the lens: a longer focal length holds it farther away
+    zoom = p.focal_px / 2000.0
+    intrinsics = board_poses(rng, board, count=p.intrinsics_boards, distance_mm=(210 * zoom, 290 * zoom),
+                             look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32 * zoom)
     sample.images.update(render_board_views(board, intrinsics, {"sensor": cam.camera}, sensor_pose, rng,
                                             noise=p.noise, seed=p.seed + 11, folder="calibration_images/intrinsics"))
     basis, origin = stage_frame(cam)
@@ -234,5 +260,5 @@ def simulate_ici(p: IciParameters) -> Sample:
     }
     sample.summary = {"views": cam.n_views, "triggers": n_triggers, "width": cam.width,
                       "skew_deg": p.skew_deg, "step_heights_mm": list(p.step_heights_mm),
-                      "coins": {c["name"]: c["thickness_mm"] for c in objects["coins"]}}
+                      "coin_thickness_mm": {c["name"]: c["thickness_mm"] for c in objects["coins"]}}
     return sample
