@@ -58,13 +58,12 @@ def frame_of(path: Path) -> str:
 
 def detect_all(board, files: list[Path], label: str):
     """Detect the board in every file; returns (detections by frame, list of files where it was not found)."""
-    from tqdm import tqdm
-
+    from ici_cli import progress
     from ici_cli.errors import InputError
     from ici_cli.io.images import read_image
 
     found, missed, sizes = {}, [], {}
-    for path in tqdm(files, desc=f"detect {label}", unit="image", leave=False, disable=None):
+    for path in progress.steps(files, what=f"finding the board ({label})", unit="image", total=len(files)):
         image = read_image(path)
         size = (image.shape[1], image.shape[0])
         if sizes and size not in sizes:

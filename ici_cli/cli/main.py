@@ -276,6 +276,9 @@ def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config:
     ctx.obj = Settings(json=json_output, debug=debug, verbosity=verbose - quiet,
                        config=Path(config) if config else None)
     configure_logging(verbose - quiet)
+    from ici_cli import progress
+
+    progress.enable(verbose - quiet >= 0 and not json_output)
 
 
 def main() -> None:

@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ici_cli import progress
 from ici_cli.match import MatchParameters
 from ici_cli.threads import worker_threads
 
@@ -163,7 +164,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
 
     with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
-        list(pool.map(run, tiles))
+        list(progress.steps(pool.map(run, tiles), what="refining", unit="tile", total=len(tiles)))
     return out
 
 

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from ici_cli import progress
 from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend
 from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
@@ -237,7 +238,8 @@ def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False
     weights = np.abs(np.asarray(baselines, np.float64)) ** params.baseline_weight
     steps = np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
     total = None
-    for other, baseline, weight in zip(others, baselines, steps):
+    for other, baseline, weight in progress.steps(zip(others, baselines, steps), what="matching costs", unit="view",
+                                                  total=len(others)):
         volume = cost_volume(reference, other, params, baseline=baseline, cache=cache, whole_shifts=whole_shifts)
         if total is None:
             total = volume.astype(np.uint16) * weight

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ici_cli import progress
+
 from ici_cli.rig import Pose
 from ici_cli.simulate.render import Material, Scene, quad, render_pinhole, to_uint8
 
@@ -129,7 +131,8 @@ def render_board_views(board: Checkerboard, poses: list[Pose], cameras: dict, ca
 
     # Open3D and most NumPy kernels release the GIL: two threads use both cores
     with ThreadPoolExecutor(max_workers=2) as pool:
-        radiances = list(pool.map(render_one, range(len(poses))))
+        radiances = list(progress.steps(pool.map(render_one, range(len(poses))), what="rendering boards",
+                                        unit="view", total=len(poses)))
     images = {}
     for index, per_camera in enumerate(radiances):  # noise drawn in a fixed order: reproducible
         for name, radiance in per_camera.items():

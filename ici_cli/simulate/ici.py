@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ici_cli import progress
 from ici_cli.cameras import MultiLineScanCamera, PinholeCamera, Plane, stage_frame
 from ici_cli.io.capture import LineScanCapture
 from ici_cli.rig import Calibration, Pose
@@ -170,7 +171,7 @@ def render_line_scan(scene: Scene, cam: MultiLineScanCamera, n_triggers: int, *,
     all_hits = [] if keep_hits else None
     offsets = (np.arange(samples) + 0.5) / samples - 0.5
     columns = cam.sensor_columns()
-    for view, row in enumerate(cam.sensor_rows):
+    for view, row in progress.steps(enumerate(cam.sensor_rows), what="rendering", unit="row", total=cam.n_views):
         pixels = np.stack([(columns[:, None] + offsets[None, :]).ravel(), np.full(columns.size * samples, row)], 1)
         rays = unproject(cam.camera, pixels)  # (W·samples, 3)
         origins = np.repeat(cam.ray_origin(triggers), rays.shape[0], axis=0)
