@@ -178,5 +178,5 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
     lines = ([f"{outdir}: up to date (same inputs and parameters)"] if summary["status"] == "skipped" else
              [f"exported {res['points']} points ({res['mode']}) into {outdir}"]
              + ([f"  height map {res['height_map']['size'][0]}×{res['height_map']['size'][1]} cells of "
-                 f"{res['height_map']['spacing_mm']} mm"] if "height_map" in res else []))
+                 f"{res['height_map']['spacing_mm']:.4g} mm"] if "height_map" in res else []))
     emit(ctx, summary, lines)

@@ -234,8 +234,9 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         lines = [f"{outdir}: up to date (same inputs and parameters); nothing matched"]
     else:
         lines = [f"matched into {outdir}: {results['size'][0]}×{results['size'][1]} px, "
-                 f"{results['valid_percent']} % valid before filling, disparity {results['disparity_range_px']} px, "
-                 f"{summary['timings_s'].get('match', 0):.2f} s"]
+                 f"{results['valid_percent']} % valid before filling, disparity "
+                 + ("{} … {} px, ".format(*results["disparity_range_px"]) if results["disparity_range_px"] else "none, ")
+                 + f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
 
 
