@@ -81,8 +81,11 @@ def test_batch_skips_done_captures_and_survives_a_bad_one(tmp_path, small_ici):
     statuses = {r["capture"]: r["status"] for r in map(json.loads, result.output.splitlines()) if "capture" in r}
     assert statuses == {"c1": "skipped", "c2": "done", "c3": "skipped"}
     assert not (ws / "c2" / "failure.json").exists()
+    before = {step: (ws / "c1" / step / "manifest.json").stat().st_mtime_ns for step in ("rectify", "match")}
     result = run("--json", "run", pipeline, tmp_path / "captures" / "c1", "-o", ws, "--force")
     assert json.loads(result.output.splitlines()[0])["status"] == "done"
+    for step, written in before.items():  # every step computed again, not skipped as up to date
+        assert (ws / "c1" / step / "manifest.json").stat().st_mtime_ns != written, step
     assert _digest(ws / "c1" / "export-pointcloud" / "height_map.tif") == first  # the same result again
 
 

@@ -57,7 +57,9 @@ def run_into_folder(ctx: click.Context, *, outdir: Path, overwrite: bool, parame
     command = " ".join(ctx.command_path.split()[1:])
     manifest = Manifest(command=command, parameters=parameters, parameter_sources=parameter_sources(ctx))
     manifest.add_inputs(inputs)
-    if is_up_to_date(outdir, manifest.job_hash):
+    if is_up_to_date(outdir, manifest.job_hash) and settings(ctx).recompute:
+        overwrite = True  # the same job again: replacing its output loses nothing
+    elif is_up_to_date(outdir, manifest.job_hash):
         previous = read_manifest(outdir) or {}
         log.info("%s is up to date (same inputs and parameters); skipped", outdir)
         return {"status": "skipped", "output": str(outdir), "results": previous.get("results", {}),

@@ -42,6 +42,7 @@ class Settings:
     debug: bool = False
     verbosity: int = 0
     config: Path | None = None
+    recompute: bool = False  # outputs that are up to date are computed again (and replaced)
 
 
 def _load_config(ctx: click.Context, _param: click.Parameter, value: str | None) -> str | None:
@@ -262,8 +263,11 @@ def configure_logging(verbosity: int) -> None:
 @click.option("--config", type=click.Path(dir_okay=False), callback=_load_config, is_eager=True,
               expose_value=True, help="TOML file with one table of option defaults per subcommand.")
 @click.option("--debug", is_flag=True, help="Show the traceback above the one-line error (same exit code).")
+@click.option("--recompute", is_flag=True,
+              help="Compute outputs again even when they are up to date (same inputs and parameters) and replace them.")
 @click.pass_context
-def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config: str | None, debug: bool) -> None:
+def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config: str | None, debug: bool,
+        recompute: bool) -> None:
     """Calibrated 3-D measurements from inspection cameras.
 
     Steps chain through folders on disk: simulate → calibrate → rectify → match → fuse →
@@ -274,7 +278,7 @@ def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config:
     4 partial failure of a batch.
     """
     ctx.obj = Settings(json=json_output, debug=debug, verbosity=verbose - quiet,
-                       config=Path(config) if config else None)
+                       config=Path(config) if config else None, recompute=recompute)
     configure_logging(verbose - quiet)
     from ici_cli import progress
 

@@ -278,8 +278,9 @@ def capture_hash(pipeline: Pipeline, capture: Capture) -> str:
     return job_hash("run", {"pipeline": pipeline.digest}, inputs)
 
 
-def _invoke(arguments: list[str]) -> tuple[int, dict | None, str]:
-    """Run one ``ici`` command in this process; (exit code, its JSON summary, its one-line error)."""
+def _invoke(arguments: list[str], *, recompute: bool = False) -> tuple[int, dict | None, str]:
+    """Run one ``ici`` command in this process; (exit code, its JSON summary, its one-line error).
+    ``recompute``: its outputs are computed again even when up to date."""
     import click
 
     from ici_cli.cli.main import cli
@@ -287,7 +288,8 @@ def _invoke(arguments: list[str]) -> tuple[int, dict | None, str]:
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
-            code = cli.main(args=["--json", "-q", *arguments], prog_name="ici", standalone_mode=False)
+            code = cli.main(args=["--json", "-q", *(["--recompute"] if recompute else []), *arguments],
+                            prog_name="ici", standalone_mode=False)
     except click.ClickException as exc:
         return exc.exit_code or 2, None, exc.format_message()
     except click.exceptions.Exit as exc:
@@ -346,8 +348,8 @@ def process_capture(pipeline: Pipeline, capture: Capture, workspace: Path, *, fo
             code, summary, error = 2, None, str(exc)
         else:
             if force and name != "measure":
-                arguments.append("--overwrite")
-            code, summary, error = _invoke(arguments)
+                arguments.append("--overwrite")  # outputs of an older pipeline are replaced too
+            code, summary, error = _invoke(arguments, recompute=force)
         record["steps"][name] = round(time.perf_counter() - step_start, 3)
         if code != 0:
             reason = error or f"`ici {step.command}` exited with {code}"
