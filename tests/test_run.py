@@ -89,6 +89,22 @@ def test_batch_skips_done_captures_and_survives_a_bad_one(tmp_path, small_ici):
     assert _digest(ws / "c1" / "export-pointcloud" / "height_map.tif") == first  # the same result again
 
 
+def test_a_stray_folder_among_the_captures_is_skipped_with_a_warning(tmp_path, small_ici):
+    """A folder of notes beside the captures, found by the pattern, is not a capture: the cron job warns and
+    processes the others (exit 0); named on the command line it is an error, as the user meant it."""
+    pipeline = _batch(tmp_path, small_ici, names=("c1",))
+    (tmp_path / "captures" / "notes").mkdir()
+    (tmp_path / "captures" / "notes" / "todo.txt").write_text("calibrate again on Monday\n")
+    result = run("--json", "run", pipeline, str(tmp_path / "captures" / "*"), "-o", tmp_path / "ws")
+    assert result.exit_code == 0, result.output
+    records = [json.loads(line) for line in result.stdout.splitlines() if line.startswith("{")]
+    assert [r["capture"] for r in records if "capture" in r] == ["c1"]
+    assert "notes" in result.stderr and "skipped" in result.stderr
+    named = run("run", pipeline, tmp_path / "captures" / "notes", "-o", tmp_path / "ws2")
+    assert named.exit_code == 2 and "notes" in named.output
+    assert not (tmp_path / "ws2").exists()
+
+
 def test_validate_checks_everything_before_compute(tmp_path, small_ici):
     pipeline = _batch(tmp_path, small_ici, names=("c1", "c2"))
     (tmp_path / "captures" / "c2" / "capture.json").unlink()

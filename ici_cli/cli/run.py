@@ -9,6 +9,7 @@ and the others go on; the exit code is 4 when some failed, 0 when none did. docs
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -16,6 +17,8 @@ from pathlib import Path
 import click
 
 from ici_cli.cli.common import settings
+
+log = logging.getLogger("ici_cli")
 
 
 @click.command(context_settings={"show_default": True})
@@ -41,22 +44,30 @@ def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, schedul
     from ici_cli.run.workspace import WorkspaceLock
 
     pipeline = parse_pipeline(pipeline_path)
-    paths = []
+    paths = []  # (path, whether a pattern found it)
     for spec in capture_specs:
         if any(ch in spec for ch in "*?["):
             matched = sorted(glob.glob(spec))
             if not matched:
                 raise NoInputMatched("pattern matched no capture", path=spec)
-            paths += [Path(p) for p in matched]
+            paths += [(Path(p), True) for p in matched]
         else:
-            paths.append(Path(spec))
+            paths.append((Path(spec), False))
     if not paths:
         raise NoInputMatched("no capture given")
     captures = []
-    for path in paths:
+    for path, found_by_pattern in paths:
         if not path.exists():
             raise InputError("no such capture folder", path=path)
-        captures.append(find_capture(path))
+        try:
+            captures.append(find_capture(path))
+        except InputError as exc:
+            if not found_by_pattern:  # named on the command line: the user meant it
+                raise
+            # a stray folder or file beside the captures (notes, an export) must not stop a cron job
+            log.warning("%s; skipped", exc)
+    if not captures:
+        raise NoInputMatched("no capture among the matched paths", path=", ".join(capture_specs))
     names = [c.name for c in captures]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
