@@ -116,6 +116,35 @@ class Calibration:
     #: free-form provenance (how it was made, residuals); written back unchanged
     info: dict = field(default_factory=dict)
 
+    def pair_rectification(self, rig: str, pair: str) -> Rectification | None:
+        """The pair's stored rectification, or for a pair that needs none (an ideal parallel rig: both cameras
+        without distortion, the same K and orientation, the baseline along x or y of the reference image) the
+        identity rectification; None otherwise (its images must go through `ici rectify`).
+
+        For such a pair Q maps (x, y, d, 1) to (x − cx, y − cy, f, d / B): Z = f·B / d along either baseline.
+        """
+        r = self.rigs[rig]
+        p = r.pairs[pair]
+        if p.rectification is not None:
+            return p.rectification
+        a, b = self.cameras[p.reference], self.cameras[p.other]
+        relative = r.poses[p.other].R @ r.poses[p.reference].R.T
+        baseline = r.poses[p.other].centre - r.poses[p.reference].centre
+        along = 1 if r.epipolar(pair) == "vertical" else 0
+        K = a.K
+        if (np.any(np.abs(a.distortion) > 1e-12) or np.any(np.abs(b.distortion) > 1e-12)
+                or not np.allclose(a.K, b.K, atol=1e-9) or abs(K[0, 0] - K[1, 1]) > 1e-9 or abs(K[0, 1]) > 1e-12
+                or not np.allclose(relative, np.eye(3), atol=1e-9)
+                or np.linalg.norm(np.delete(baseline, along)) > 1e-9 * np.linalg.norm(baseline)
+                or baseline[along] <= 0):
+            return None
+        f, cx, cy, B = float(K[0, 0]), float(K[0, 2]), float(K[1, 2]), float(baseline[along])
+        P1 = np.hstack([K, np.zeros((3, 1))])
+        P2 = P1.copy()
+        P2[along, 3] = -f * B
+        Q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, f], [0, 0, 1 / B, 0]], np.float64)
+        return Rectification(np.eye(3), np.eye(3), P1, P2, Q, tuple(a.image_size), transposed=False)
+
     def disparity_per_inverse_depth(self, rig: str, pair: str) -> float:
         """f·B (px·mm) of a named pair: its disparity is f·B / Z. The focal length is the rectified one
         where the pair is rectified, else the reference camera's along the baseline (fx or fy)."""

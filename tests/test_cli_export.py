@@ -115,3 +115,51 @@ def test_points_in_a_rig_frame(tmp_path, rectified_rig):
     assert np.allclose(read_map(tmp_path / "out" / "depth.tif"), 1000.0, rtol=1e-6)  # depth stays camera Z
     result = run("export-pointcloud", match, "--calib", tmp_path / "g.json", "--frame", "sky", "-o", tmp_path / "o2")
     assert result.exit_code == 2 and "no frame 'sky'" in result.output and not (tmp_path / "o2").exists()
+
+
+def _invoke(*args):
+    result = CliRunner().invoke(cli, [str(a) for a in args])
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def test_an_ideal_parallel_rig_exports_without_rectifying(tmp_path):
+    """The orthogonal sample is a parallel rig without distortion (its calibration holds no rectification): the
+    fused map and the vertical pair alone export depths that agree with the simulator's true depth of the
+    reference view (ground_truth/depth_reference.tif): median relative error measured 0.16 % / 0.21 %."""
+    from conftest import REPO
+
+    sample = REPO / "sample_data" / "orthogonal"
+    _invoke("match", sample / "reference.png", sample / "right.png", "--min-disparity", 8, "--max-disparity", 43,
+            "-o", tmp_path / "h")
+    _invoke("match", sample / "reference.png", sample / "bottom.png", "--vertical", "--min-disparity", 8,
+            "--max-disparity", 43, "-o", tmp_path / "v")
+    _invoke("fuse", tmp_path / "h", tmp_path / "v", "--calib", sample / "calibration.json", "-o", tmp_path / "f")
+    truth = read_map(sample / "ground_truth" / "depth_reference.tif")
+    for folder, pair in (("f", "horizontal"), ("v", "vertical")):
+        _invoke("export-pointcloud", tmp_path / folder, "--calib", sample / "calibration.json", "--pair", pair,
+                "-o", tmp_path / f"p{folder}")
+        depth = read_map(tmp_path / f"p{folder}" / "depth.tif")
+        known = np.isfinite(depth) & np.isfinite(truth) & (truth > 0)
+        relative = np.abs(depth[known] - truth[known]) / truth[known]
+        assert known.mean() > 0.9
+        assert np.median(relative) < 0.005, pair
+
+
+def test_a_rig_that_needs_rectifying_is_not_taken_as_parallel():
+    from ici_cli.cameras import PinholeCamera
+    from ici_cli.rig import Calibration, Pose, Rig, StereoPair
+
+    K = np.array([[500.0, 0, 255.5], [0, 500.0, 191.5], [0, 0, 1]])
+    turned = np.array([[np.cos(0.01), 0, np.sin(0.01)], [0, 1, 0], [-np.sin(0.01), 0, np.cos(0.01)]])
+    for distortion, rotation in ((np.zeros(5), np.eye(3)), (np.array([0.1, 0, 0, 0, 0]), np.eye(3)),
+                                 (np.zeros(5), turned)):
+        cameras = {"a": PinholeCamera(K, np.zeros(5), (512, 384)), "b": PinholeCamera(K, distortion, (512, 384))}
+        rig = Rig("a", {"a": Pose(np.eye(3), np.zeros(3)), "b": Pose(rotation, np.array([-120.0, 0, 0]))},
+                  {"p": StereoPair("a", "b")})
+        found = Calibration(cameras, {"r": rig}).pair_rectification("r", "p")
+        ideal = distortion[0] == 0 and rotation is not turned
+        assert (found is not None) == ideal
+        if ideal:  # Z = f·B / d: 500 px · 120 mm / 20 px = 3000 mm
+            point = found.Q @ np.array([255.5, 191.5, 20.0, 1.0])
+            assert point[2] / point[3] == pytest.approx(3000.0)

@@ -126,7 +126,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                 if pair_name not in rig.pairs:
                     raise InputError(f"rig {name!r} has pairs {', '.join(rig.pairs)}: name one with --pair",
                                      path=calib_path)
-                rect = rig.pairs[pair_name].rectification
+                rect = calibration.pair_rectification(name, pair_name)
                 if rect is None:
                     raise InputError(f"pair {pair_name!r} has no rectification: use the calibration.json "
                                      "that `ici rectify` wrote", path=calib_path)
