@@ -237,3 +237,24 @@ def test_spaces_in_the_camera_frame_use_the_fitted_ground(tmp_path, sample_run):
     assert summary["status"] == json.loads((S / "ground_truth" / "occupancy.json").read_text())["status"]
     normal = np.array(summary["ground_plane"][:3]) / np.linalg.norm(summary["ground_plane"][:3])
     assert abs(abs(normal @ ground.R[:, 2]) - 1) < 1e-3  # the fitted plane is the true ground (z of the frame)
+
+
+def test_unknown_lenses_are_warned_about(tmp_path):
+    """sparse-uncalibrated without --calib uses raw pixels (lens distortion not modelled): on the parking sample
+    that misjudged 2 of the 8 faculty spaces when measured, so the user is told on stderr; with the lenses known, not."""
+    import subprocess
+
+    from conftest import REPO
+
+    sample = REPO / "sample_data" / "parking"
+    common = ["--spaces", sample / "spaces.json", "--pair", sample / "left.png", sample / "right.png",
+              "--reconstruction", "sparse-uncalibrated", "--control-points",
+              sample / "ground_truth" / "control_points.json"]
+    raw = subprocess.run(["ici", "vacancy", *map(str, common), "-o", str(tmp_path / "raw")], capture_output=True,
+                         text=True)
+    assert raw.returncode == 0, raw.stderr
+    assert "lenses are unknown" in raw.stderr and "left.png" in raw.stderr
+    known = subprocess.run(["ici", "vacancy", *map(str, common), "--calib", str(sample / "calibration.json"), "-o",
+                            str(tmp_path / "known")], capture_output=True, text=True)
+    assert known.returncode == 0, known.stderr
+    assert "lenses are unknown" not in known.stderr

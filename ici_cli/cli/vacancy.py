@@ -11,12 +11,15 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
 from pathlib import Path
 
 import click
 
 from ici_cli.cli.common import choose_rig, emit, overwrite_option, run_into_folder
+
+log = logging.getLogger("ici_cli")
 
 CLEARANCE_FRACTION = 0.12  # of the prism height: 0.3 m of a 2.5 m prism, above kerb stones and ground noise
 
@@ -171,7 +174,8 @@ def vacancy(ctx, spaces_path, cloud, pair_images, calib_path, rig_name, reconstr
     else:
         lines = [f"{permit}: {t['vacant']} vacant, {t['occupied']} occupied, {t['unknown']} unknown"
                  for permit, t in res["totals"].items()]
-        lines.append(f"written to {outdir} ({summary['timings_s']})")
+        stages = ", ".join(f"{stage} {seconds:.2f} s" for stage, seconds in summary["timings_s"].items())
+        lines.append(f"written to {outdir} ({stages})")
     emit(ctx, summary, lines)
 
 
@@ -215,6 +219,12 @@ def _reconstruct(pair_images, rig, calibration, reconstruction, control_points, 
                 matches = reconstruct.SparseMatches(u(a, matches.left), u(b, matches.right), None)
                 matches.F = reconstruct.fundamental_matrix(matches.left, matches.right)
                 pl, pr = u(a, pl), u(b, pr)
+            else:
+                # measured on the parking sample: raw pixels put the points 10× farther off than with the lenses'
+                # distortion removed (docs/benchmarks.md), enough to flip spaces; the user must know
+                log.warning("%s: the lenses are unknown (no --calib with the cameras' intrinsics): raw pixels are "
+                            "used and lens distortion is not modelled, so the points can be off by tens of mm and "
+                            "spaces misjudged", left_path)
             points, centre = reconstruct.uncalibrated_points(matches, pl, pr, xyz)
         except ValueError as exc:
             raise ProcessingError(f"{control_points}: {exc}") from exc
