@@ -28,6 +28,7 @@ COMMANDS = {
     "measure": ("ici_cli.cli.measure:measure", "Heights of regions of a height map (steps, coins) in µm."),
     "vacancy": ("ici_cli.cli.vacancy:vacancy", "Which parking spaces are free, from 3-D points per space (Wah 2014)."),
     "run": ("ici_cli.cli.run:run", "Run a pipeline over capture folders into a workspace (batch, cron)."),
+    "report": ("ici_cli.cli.report:report", "One HTML page of an output folder or a workspace (maps, tables)."),
     "completion": ("ici_cli.cli.completion:completion", "Print the shell completion script."),
 }
 

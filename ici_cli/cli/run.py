@@ -31,10 +31,13 @@ log = logging.getLogger("ici_cli")
 @click.option("--scheduler", default=None, help="dask: a scheduler address (tcp://host:8786) or scheduler file.")
 @click.option("--force", is_flag=True, help="Recompute captures that are up to date.")
 @click.option("--validate", "validate_only", is_flag=True, help="Check the pipeline and every capture, compute nothing.")
+@click.option("--report", "write_page", is_flag=True,
+              help="At the end, write WORKSPACE/report.html: a row per capture and its maps and tables (ici report).")
 @click.option("--wait", "wait_s", type=float, default=0.0,
               help="Seconds to wait for the workspace when another run holds it (0 = exit at once with code 2).")
 @click.pass_context
-def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, wait_s):
+def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, write_page,
+        wait_s):
     """Run a pipeline (steps and their options, a TOML file) over capture folders into a workspace."""
     import glob
 
@@ -100,11 +103,15 @@ def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, schedul
                               file=sys.stderr)
         finally:
             bar.close()
+        if write_page:  # still under the lock: the page shows one consistent state of the workspace
+            from ici_cli.cli.report import write_report
+
+            write_report(Path(workspace), Path(workspace) / "report.html", overwrite=True)
     elapsed = time.perf_counter() - start
     final = {"ok": summary["failed"] == 0, "summary": summary, "captures": len(captures), "executor": executor,
              "workers": workers if executor != "serial" else 1, "seconds": round(elapsed, 2),
              "captures_per_minute": round(60 * len(captures) / elapsed, 2) if elapsed > 0 else None,
-             "workspace": str(workspace)}
+             "workspace": str(workspace), "report": str(Path(workspace) / "report.html") if write_page else None}
     if json_lines:
         click.echo(json.dumps({"final": True, **final}))
     else:
