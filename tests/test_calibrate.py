@@ -251,7 +251,8 @@ def test_foreign_format_round_trip(tmp_path, fmt, suffix):
     rig = Rig("a", {"a": Pose.identity(), "b": Pose(R, [-120.0, 0.0, 0.0])}, {"main": StereoPair("a", "b")})
     write_calibration(tmp_path / "c.json", Calibration(cams, {"rig": rig}, {}, {}))
     out = tmp_path / f"exported.{suffix}"
-    assert run("calibrate", "export", tmp_path / "c.json", "--format", fmt, "-o", out).exit_code == 0
+    extra = ["--ndisp", 64] if fmt == "middlebury" else []  # Middlebury's calib.txt needs the disparity bound
+    assert run("calibrate", "export", tmp_path / "c.json", "--format", fmt, *extra, "-o", out).exit_code == 0
     result = run("calibrate", "import", out, "--format", fmt, "--image-size", "640,480", "-o", tmp_path / "back.json")
     assert result.exit_code == 0, result.output
     back = read_calibration(tmp_path / "back.json")
@@ -343,3 +344,92 @@ def test_a_radial_model_that_folds_back_is_recognised():
     # r(1 + k1 r²) with k1 = −1 turns back at r = 1/√3 ≈ 0.58
     folding = PinholeCamera(K, np.array([-1.0, 0, 0, 0, 0]), (1280, 960))
     assert radial_is_monotone(folding, 0.5) and not radial_is_monotone(folding, 0.8)
+
+
+@pytest.fixture(scope="module")
+def rectified_stereo(tmp_path_factory):
+    """The stereo sample's true calibration (lenses with distortion, a rotated pair) rectified by `ici rectify`."""
+    from tests.conftest import REPO
+
+    sample = REPO / "sample_data" / "stereo"
+    work = tmp_path_factory.mktemp("foreign")
+    result = run("rectify", "--calib", sample / "calibration.json", "--camera", f"left={sample}/left.png", "--camera",
+                 f"right={sample}/right.png", "-o", work / "rect")
+    assert result.exit_code == 0, result.output
+    return work, work / "rect" / "calibration.json"
+
+
+def _point_seen_by(rect, X):
+    """Pixel (x, y) of a point X (reference camera frame, mm) in the rectified reference view, and its disparity."""
+    Xr = rect.R1 @ X
+    left = rect.P1 @ np.append(Xr, 1.0)
+    right = rect.P2 @ np.append(Xr, 1.0)
+    return left[:2] / left[2], left[0] / left[2] - right[0] / right[2]
+
+
+def test_middlebury_export_is_read_back_by_middleburys_formula(rectified_stereo):
+    """calib.txt as Middlebury's own code reads it (key=value; Z = baseline · f / (d + doffs), mm) gives the depth of
+    a point that the rectified pair sees, within 1e-6; the unrectified calibration is refused in one line."""
+    from tests.conftest import REPO
+
+    work, calib = rectified_stereo
+    rect = next(iter(read_calibration(calib).rigs.values())).pairs["main"].rectification
+    out = work / "calib.txt"
+    assert run("calibrate", "export", calib, "--format", "middlebury", "--ndisp", 128, "-o", out).exit_code == 0
+    values = dict(line.split("=", 1) for line in out.read_text().splitlines())
+    cam0 = np.array([[float(v) for v in row.split()] for row in values["cam0"].strip("[]").split(";")])
+    f, baseline, doffs = cam0[0, 0], float(values["baseline"]), float(values["doffs"])
+    assert (int(values["width"]), int(values["height"])) == tuple(rect.image_size) and values["ndisp"] == "128"
+    X = np.array([35.0, -20.0, 1800.0])  # mm, in front of both cameras
+    _, d = _point_seen_by(rect, X)
+    assert baseline * f / (d + doffs) == pytest.approx((rect.R1 @ X)[2], rel=1e-6)
+    raw = run("calibrate", "export", REPO / "sample_data" / "stereo" / "calibration.json", "--format", "middlebury",
+              "--ndisp", 128, "-o", work / "raw.txt")
+    assert raw.exit_code == 2 and "not rectified" in raw.output and raw.output.strip().count("\n") == 0
+    assert not (work / "raw.txt").exists()
+    no_ndisp = run("calibrate", "export", calib, "--format", "middlebury", "-o", work / "n.txt")
+    assert no_ndisp.exit_code == 2 and "--ndisp" in no_ndisp.output
+
+
+def test_kitti_export_is_in_metres_and_read_back_as_kitti_reads_it(rectified_stereo):
+    """KITTI's convention: P_rect in metres, baseline = −P1[0, 3] / P1[0, 0], Z = f · baseline / d; our import
+    converts back to mm and keeps the pair rectified."""
+    work, calib = rectified_stereo
+    rect = next(iter(read_calibration(calib).rigs.values())).pairs["main"].rectification
+    out = work / "calib_cam_to_cam.txt"
+    assert run("calibrate", "export", calib, "--format", "kitti", "-o", out).exit_code == 0
+    P = {line.split(":")[0]: np.array([float(v) for v in line.split(":")[1].split()]).reshape(3, 4)
+         for line in out.read_text().splitlines()}
+    baseline_m = -P["P1"][0, 3] / P["P1"][0, 0]
+    assert baseline_m == pytest.approx(abs(rect.P2[0, 3] / rect.P2[0, 0]) / 1000.0, rel=1e-9)
+    X = np.array([-40.0, 15.0, 2500.0])
+    _, d = _point_seen_by(rect, X)
+    assert P["P0"][0, 0] * baseline_m / d == pytest.approx((rect.R1 @ X)[2] / 1000.0, rel=1e-6)
+    missing = run("calibrate", "import", out, "--format", "kitti", "-o", work / "k.json")
+    assert missing.exit_code == 2 and "--image-size" in missing.output
+    size = ",".join(map(str, rect.image_size))
+    assert run("calibrate", "import", out, "--format", "kitti", "--image-size", size, "-o", work / "k.json").exit_code == 0
+    back = read_calibration(work / "k.json")
+    pair = back.rigs["rig"].pairs["cam0-cam1"]
+    assert back.rigs["rig"].baseline_mm("cam0-cam1") == pytest.approx(baseline_m * 1000.0, rel=1e-9)
+    assert pair.rectification is not None  # KITTI's cameras are rectified: its disparities export as points
+    xy, d = _point_seen_by(rect, X)
+    point = pair.rectification.Q @ np.array([xy[0], xy[1], d, 1.0])
+    assert point[2] / point[3] == pytest.approx((rect.R1 @ X)[2], rel=1e-6)
+
+
+def test_kitti_import_offers_the_colour_pair(tmp_path):
+    # a KITTI stereo 2015 calib_cam_to_cam-style file: P0/P1 grey, P2/P3 colour (values of the format, metres)
+    text = ("P0: 7.215377e+02 0 6.095593e+02 0 0 7.215377e+02 1.728540e+02 0 0 0 1 0\n"
+            "P1: 7.215377e+02 0 6.095593e+02 -3.875744e+02 0 7.215377e+02 1.728540e+02 0 0 0 1 0\n"
+            "P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\n"
+            "P3: 7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 1.728540e+02 2.199936e+00 0 0 1 "
+            "2.729905e-03\n")
+    (tmp_path / "calib.txt").write_text(text)
+    result = run("calibrate", "import", tmp_path / "calib.txt", "--format", "kitti", "--image-size", "1242,375", "-o",
+                 tmp_path / "k.json")
+    assert result.exit_code == 0, result.output
+    rig = read_calibration(tmp_path / "k.json").rigs["rig"]
+    assert set(rig.pairs) == {"cam0-cam1", "cam2-cam3"}
+    assert rig.baseline_mm("cam0-cam1") == pytest.approx(537.15, abs=0.01)  # 387.5744 / 721.5377 m
+    assert rig.baseline_mm("cam2-cam3") == pytest.approx(532.72, abs=0.05)

@@ -345,15 +345,28 @@ def import_command(ctx, files, fmt, image_size, output, overwrite):
 @click.argument("calibration_file", type=click.Path(dir_okay=False))
 @click.option("--format", "fmt", type=click.Choice(["opencv", "middlebury", "kitti"]), required=True)
 @click.option("--rig", default=None, help="Rig to export (default: the first).")
-@click.option("--pair", default=None, help="Pair to export (opencv, middlebury; default: the first).")
+@click.option("--pair", default=None, help="Pair to export (default: the rig's first).")
+@click.option("--ndisp", type=click.IntRange(1), default=None,
+              help="middlebury: the bound of the disparities to search, px (calib.txt's ndisp; default: the one an "
+                   "imported calib.txt had).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output file.")
 @overwrite_option
 @click.pass_context
-def export_command(ctx, calibration_file, fmt, rig, pair, output, overwrite):
-    """Write a pair (or a rig, for KITTI) of an ici calibration in another tool's format."""
+def export_command(ctx, calibration_file, fmt, rig, pair, ndisp, output, overwrite):
+    """Write a pair of an ici calibration in another tool's format.
+
+    opencv: stereo_calib's M1 D1 M2 D2 R T (and R1 R2 P1 P2 Q when rectified). middlebury and kitti hold rectified
+    cameras: the pair's rectification is written (export the calibration.json `ici rectify` wrote; a pair that
+    needs no rectification is written as it is); KITTI in metres, Middlebury in mm.
+
+    \b
+    Examples:
+      ici calibrate export out/rect/calibration.json --format middlebury --ndisp 256 -o calib.txt
+      ici calibrate export out/rect/calibration.json --format kitti -o calib_cam_to_cam.txt
+    """
     from ici_cli.io.calibration import read_calibration
     from ici_cli.io.foreign import export_calibration
 
     export_calibration(Path(output), read_calibration(calibration_file), format=fmt, rig=rig, pair=pair,
-                       overwrite=overwrite)
+                       overwrite=overwrite, ndisp=ndisp)
     emit(ctx, {"output": output, "format": fmt}, [f"exported {calibration_file} as {fmt} to {output}"])

@@ -1,7 +1,11 @@
 """Calibrations in other tools' formats: OpenCV FileStorage (stereo_calib's M1 D1 M2 D2 R T …),
 Middlebury ``calib.txt`` and KITTI ``calib/*.txt`` (P0..P3). Import to and export from
-:class:`~ici_cli.rig.Calibration`; lengths stay in the files' own units (mm for OpenCV's sample when
-the board was given in mm, mm for Middlebury, metres for KITTI — see ``info.units_note``)."""
+:class:`~ici_cli.rig.Calibration`, whose lengths are mm: OpenCV's files are in the unit of the board's squares
+(``info.units_note``), Middlebury's in mm, KITTI's in metres (converted both ways).
+
+Middlebury and KITTI describe *rectified* cameras (no distortion, P matrices of the rectified views): a pair is
+exported with its rectification (the calibration.json ``ici rectify`` writes), or as it is when it needs none
+(an ideal parallel rig); anything else is refused in one line rather than written wrong."""
 
 from __future__ import annotations
 
@@ -139,29 +143,63 @@ def read_middlebury(path: Path) -> Calibration:
         raise InputError("cam0/cam1: expected 3x3 matrices", path=path)
     _finite(np.concatenate([K0.ravel(), K1.ravel(), [baseline]]), "values", path)
     cams = {"cam0": PinholeCamera(K0, np.zeros(5), size), "cam1": PinholeCamera(K1, np.zeros(5), size)}
+    # the views are rectified already: Z = f·B / (d + doffs), Middlebury's own formula, as OpenCV's Q
+    doffs = float(values.get("doffs", K1[0, 2] - K0[0, 2]))
+    P1 = np.hstack([K0, np.zeros((3, 1))])
+    P2 = np.hstack([K1, np.array([[-K1[0, 0] * baseline], [0.0], [0.0]])])
+    Q = np.array([[1, 0, 0, -K0[0, 2]], [0, 1, 0, -K0[1, 2]], [0, 0, 0, K0[0, 0]], [0, 0, 1 / baseline,
+                                                                                   doffs / baseline]], np.float64)
     rig = Rig("cam0", {"cam0": Pose.identity(), "cam1": Pose(np.eye(3), [-baseline, 0.0, 0.0])},
-              {"main": StereoPair("cam0", "cam1")})
+              {"main": StereoPair("cam0", "cam1", Rectification(np.eye(3), np.eye(3), P1, P2, Q, size))})
     info = {"source": "imported from Middlebury calib.txt", "file": str(path),
             "doffs_px": float(values.get("doffs", 0.0)), "ndisp": int(float(values.get("ndisp", 0)))}
     return Calibration(cams, {"rig": rig}, {}, info)
 
 
-def write_middlebury(path: Path | str, calibration: Calibration, *, rig=None, pair=None, overwrite=False) -> Path:
+def _rectified(calibration: Calibration, rig: str | None, pair: str | None, fmt: str) -> Rectification:
+    """The pair's rectification for a format of rectified cameras, or a one-line refusal."""
+    rig_name = rig or next(iter(calibration.rigs), None)
     rig_obj, pair_obj = _pick_pair(calibration, rig, pair)
-    a, b = calibration.cameras[pair_obj.reference], calibration.cameras[pair_obj.other]
-    relative = rig_obj.poses[pair_obj.other].compose(rig_obj.poses[pair_obj.reference].inverse())
+    pair_name = pair or next(iter(rig_obj.pairs))
+    rect = calibration.pair_rectification(rig_name, pair_name)
+    if rect is None:
+        raise InputError(f"pair {pair_name!r} is not rectified and {fmt} files hold rectified cameras only: export "
+                         "the calibration.json that `ici rectify` wrote for it")
+    if rect.transposed:
+        raise InputError(f"pair {pair_name!r} is vertical (stored transposed) and {fmt} files hold horizontal pairs")
+    return rect
+
+
+def write_middlebury(path: Path | str, calibration: Calibration, *, rig=None, pair=None, overwrite=False,
+                     ndisp: int | None = None) -> Path:
+    """Middlebury 2014 ``calib.txt`` of a rectified pair: the rectified K of both views, doffs (the principal
+    points' difference), the baseline in mm, the rectified size and ``ndisp`` (the disparity bound Middlebury's
+    matchers search; given, or the one an imported file had)."""
+    rect = _rectified(calibration, rig, pair, "Middlebury")
+    ndisp = ndisp if ndisp is not None else calibration.info.get("ndisp")
+    if not ndisp:
+        raise InputError("Middlebury's calib.txt needs ndisp, the bound of the disparities to search: pass --ndisp")
+    K0, K1 = rect.P1[:, :3], rect.P2[:, :3]
+    baseline = abs(float(rect.P2[0, 3]) / float(rect.P2[0, 0]))  # P2 = K1 [I | (−B, 0, 0)]: mm
 
     def fmt(K):
         return "[" + "; ".join(" ".join(f"{v:.10g}" for v in row) for row in K) + "]"
 
-    doffs = float(b.K[0, 2] - a.K[0, 2])
-    text = (f"cam0={fmt(a.K)}\ncam1={fmt(b.K)}\ndoffs={doffs:.10g}\nbaseline={np.linalg.norm(relative.t):.10g}\n"
-            f"width={a.image_size[0]}\nheight={a.image_size[1]}\nndisp={int(calibration.info.get('ndisp', 0))}\n")
+    doffs = float(K1[0, 2] - K0[0, 2])
+    text = (f"cam0={fmt(K0)}\ncam1={fmt(K1)}\ndoffs={doffs:.10g}\nbaseline={baseline:.10g}\n"
+            f"width={rect.image_size[0]}\nheight={rect.image_size[1]}\nndisp={int(ndisp)}\nisint=0\n")
     return atomic_write_text(path, text, overwrite=overwrite)
 
 
 def read_kitti(path: Path, image_size: tuple[int, int] | None) -> Calibration:
-    """KITTI ``calib/*.txt``: rectified projection matrices P0..P3 (cam 0 = reference)."""
+    """KITTI ``calib/*.txt``: rectified projection matrices P0..P3 in metres (cam 0 = reference), converted to mm.
+
+    Pairs: ``cam0-cam1`` (the grey pair) and ``cam2-cam3`` (the colour pair) where present, else ``cam0-camN``;
+    each with its rectification (the files' cameras are rectified already), so their disparities export as
+    points. KITTI files do not say the image size: it must be given."""
+    if image_size is None:
+        raise InputError("KITTI calib files do not give the image size: pass --image-size WIDTH,HEIGHT (1242,375 "
+                         "for most of KITTI stereo 2015)", path=path)
     matrices = {}
     for line in Path(path).read_text().splitlines():
         match = re.match(r"\s*(P[0-3])\s*:\s*(.*)", line)
@@ -172,28 +210,40 @@ def read_kitti(path: Path, image_size: tuple[int, int] | None) -> Calibration:
             matrices[match.group(1)] = _finite(np.array(numbers).reshape(3, 4), match.group(1), path)
     if "P0" not in matrices or len(matrices) < 2:
         raise InputError("expected at least P0 and P1", path=path)
-    size = image_size or (1242, 375)
-    cams, poses = {}, {}
+    cams, offsets, projections = {}, {}, {}
     for key in sorted(matrices):
-        P = matrices[key]
-        K = P[:, :3]
+        P = matrices[key].copy()
+        P[:, 3] *= 1000.0  # metres → mm
         name = f"cam{key[1]}"
-        cams[name] = PinholeCamera(K, np.zeros(5), size)
-        poses[name] = Pose(np.eye(3), np.linalg.solve(K, P[:, 3]))  # P = K [I | t]
+        cams[name] = PinholeCamera(P[:, :3], np.zeros(5), tuple(image_size))
+        offsets[name] = np.linalg.solve(P[:, :3], P[:, 3])  # P = K [I | t]: t = the rectified frame's offset
+        projections[name] = P
     reference = "cam0"
-    poses = {n: Pose(np.eye(3), p.t - poses[reference].t) for n, p in poses.items()}
-    rig = Rig(reference, poses, {f"{reference}-{n}": StereoPair(reference, n) for n in cams if n != reference})
+    poses = {n: Pose(np.eye(3), t - offsets[reference]) for n, t in offsets.items()}
+    chosen = [(a, b) for a, b in (("cam0", "cam1"), ("cam2", "cam3")) if a in cams and b in cams] or \
+        [(reference, n) for n in cams if n != reference]
+    pairs = {}
+    for a, b in chosen:
+        K = projections[a][:, :3]
+        shift = offsets[b] - offsets[a]  # in the common rectified frame, mm
+        P1 = np.hstack([K, np.zeros((3, 1))])
+        P2 = np.hstack([projections[b][:, :3], (projections[b][:, :3] @ shift).reshape(3, 1)])
+        B = -float(shift[0])
+        Q = np.array([[1, 0, 0, -K[0, 2]], [0, 1, 0, -K[1, 2]], [0, 0, 0, K[0, 0]],
+                      [0, 0, 1 / B, (projections[b][0, 2] - K[0, 2]) / B]], np.float64)
+        pairs[f"{a}-{b}"] = StereoPair(a, b, Rectification(np.eye(3), np.eye(3), P1, P2, Q, tuple(image_size)))
+    rig = Rig(reference, poses, pairs)
     return Calibration(cams, {"rig": rig}, {}, {"source": "imported from KITTI calib", "file": str(path),
-                                                "units_note": "lengths in metres (KITTI)",
-                                                "image_size_assumed": image_size is None})
+                                                "units_note": "converted from KITTI's metres to mm"})
 
 
 def write_kitti(path: Path | str, calibration: Calibration, *, rig=None, pair=None, overwrite=False) -> Path:
-    rig_obj = calibration.rigs[rig or next(iter(calibration.rigs))]
+    """KITTI ``calib/*.txt`` of one rectified pair: P0 (reference) and P1 (other), in metres."""
+    rect = _rectified(calibration, rig, pair, "KITTI")
     lines = []
-    for index, name in enumerate(sorted(rig_obj.poses, key=lambda n: (n != rig_obj.reference, n))):
-        K = calibration.cameras[name].K
-        P = K @ np.hstack([np.eye(3), rig_obj.poses[name].t.reshape(3, 1)])
+    for index, P in enumerate((rect.P1, rect.P2)):
+        P = np.asarray(P, np.float64).copy()
+        P[:, 3] /= 1000.0  # mm → metres
         lines.append(f"P{index}: " + " ".join(f"{v:.12e}" for v in P.ravel()))
     return atomic_write_text(path, "\n".join(lines) + "\n", overwrite=overwrite)
 
@@ -208,6 +258,8 @@ def import_calibration(paths: list[Path], *, format: str | None = None, image_si
 
 
 def export_calibration(path: Path, calibration: Calibration, *, format: str, rig=None, pair=None,
-                       overwrite=False) -> Path:
-    writer = {"opencv": write_opencv, "middlebury": write_middlebury, "kitti": write_kitti}[format]
+                       overwrite=False, ndisp: int | None = None) -> Path:
+    if format == "middlebury":
+        return write_middlebury(path, calibration, rig=rig, pair=pair, overwrite=overwrite, ndisp=ndisp)
+    writer = {"opencv": write_opencv, "kitti": write_kitti}[format]
     return writer(path, calibration, rig=rig, pair=pair, overwrite=overwrite)
