@@ -217,3 +217,27 @@ def test_verbose_logs_each_stage_with_its_time(tmp_path):
                             str(rectified / "right.png"), "--max-disparity", "79", "-o", str(tmp_path / "q")],
                            capture_output=True, text=True)
     assert "took" not in quiet.stderr  # INFO only with -v
+
+
+def test_every_command_explains_every_option_and_shows_an_example():
+    """A new user's first hour: `ici CMD --help` names what each option does and shows one command line."""
+    import click
+
+    from ici_cli.cli.main import cli as root
+
+    context = click.Context(root)
+    found = []
+
+    def walk(command, path):
+        if isinstance(command, click.Group):
+            for name in command.list_commands(context):
+                walk(command.get_command(context, name), [*path, name])
+            return
+        found.append(" ".join(path))
+        undocumented = [p.opts[0] for p in command.params if isinstance(p, click.Option) and not p.help]
+        assert not undocumented, (path, undocumented)
+        assert "Example" in (command.help or ""), path
+        assert "``" not in (command.help or ""), path  # reST literals read badly on a terminal
+
+    walk(root, ["ici"])
+    assert len(found) >= 18

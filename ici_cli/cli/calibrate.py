@@ -187,9 +187,14 @@ def _rig_command(kind: str):
             lines.append(f"  pair {name}: RMS {p['rms_px']} px over {p['frames']} frames, baseline {p['baseline_mm']} mm")
         emit(ctx, {"output": output, "report": report}, lines)
 
-    command.__doc__ = (f"Calibrate a {'stereo pair' if kind == 'stereo' else 'rig of N cameras'} from board images."
-                       "\n\nEach camera is calibrated alone (outlier views rejected), then each pair with "
-                       "stereoCalibrate and the intrinsics fixed.")
+    # the decorator read the (empty) docstring already: the help is set on the command itself
+    example = ("ici calibrate stereo --camera left='calib/left_*.png' --camera right='calib/right_*.png' "
+               "--square-mm 25 -o calib.json" if kind == "stereo" else
+               "ici calibrate rig --camera reference='c/reference_*.png' --camera right='c/right_*.png' "
+               "--camera bottom='c/bottom_*.png' --square-mm 40 -o rig.json")
+    command.help = (f"Calibrate a {'stereo pair' if kind == 'stereo' else 'rig of N cameras'} from board images."
+                    "\n\nEach camera is calibrated alone (outlier views rejected), then each pair with "
+                    f"stereoCalibrate and the intrinsics fixed.\n\n\b\nExample:\n  {example}")
     return command
 
 
@@ -221,6 +226,11 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
 
     Intrinsics and distortion come from area-mode images of a board in varied poses; the transport
     from area-mode images of a board lying on the stage after known trigger counts.
+
+    \b
+    Examples:
+      ici calibrate ici --intrinsics 'calib/intrinsics/*.png' --transport calib/transport/positions.json \
+          --square-mm 8 --capture part/capture.tif -o calib.json
     """
     import numpy as np
 
@@ -330,7 +340,13 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
 @click.pass_context
 def import_command(ctx, files, fmt, image_size, output, overwrite):
     """Convert an OpenCV (stereo_calib: intrinsics.yml + extrinsics.yml), Middlebury calib.txt or KITTI
-    calibration into an ici calibration file."""
+    calibration into an ici calibration file.
+
+    \b
+    Examples:
+      ici calibrate import intrinsics.yml extrinsics.yml -o calib.json
+      ici calibrate import calib_cam_to_cam.txt --format kitti --image-size 1242,375 -o kitti.json
+    """
     from ici_cli.io.calibration import write_calibration
     from ici_cli.io.foreign import import_calibration
 
@@ -343,7 +359,8 @@ def import_command(ctx, files, fmt, image_size, output, overwrite):
 
 @calibrate.command("export")
 @click.argument("calibration_file", type=click.Path(dir_okay=False))
-@click.option("--format", "fmt", type=click.Choice(["opencv", "middlebury", "kitti"]), required=True)
+@click.option("--format", "fmt", type=click.Choice(["opencv", "middlebury", "kitti"]), required=True,
+              help="opencv (stereo_calib's YAML/XML), middlebury (calib.txt, mm) or kitti (calib/*.txt, metres).")
 @click.option("--rig", default=None, help="Rig to export (default: the first).")
 @click.option("--pair", default=None, help="Pair to export (default: the rig's first).")
 @click.option("--ndisp", type=click.IntRange(1), default=None,

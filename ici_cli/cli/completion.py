@@ -11,6 +11,10 @@ def completion(shell: str) -> None:
     """Print the shell completion script for SHELL.
 
     Add to your shell's start-up file, e.g. for bash: eval "$(ici completion bash)".
+
+    \b
+    Examples:
+      eval "$(ici completion bash)"
     """
     from click.shell_completion import get_completion_class
 

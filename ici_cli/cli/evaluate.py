@@ -29,6 +29,10 @@ def evaluate(ctx, disparity, truth, disparity_format, gt_format, scale, mask, th
     Reports, on the mask (if given) and on every pixel with ground truth: bad-T for each threshold
     with invalid pixels counted as errors ("dense") and left out ("valid only"), mean and RMS error of
     the valid pixels, MSE×100 (the HCI light-field figure) and density. Use --json for a document.
+
+    \b
+    Examples:
+      ici evaluate out/match/disparity.tif truth/disp0.pfm --mask truth/mask0nocc.png
     """
     import numpy as np
 

@@ -59,7 +59,13 @@ def _rectified_calibrated(match: Path, stack: str | None) -> bool:
 @click.pass_context
 def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, stack, fmt, ascii_, min_confidence, voxel_mm,
                       outliers, spacing_mm, outdir, overwrite):
-    """Turn a disparity map (an ``ici match`` output folder) into a point cloud and a depth or height map."""
+    """Turn a disparity map (an `ici match` output folder) into a point cloud and a depth or height map.
+
+    \b
+    Examples:
+      ici export-pointcloud out/heights --calib calib.json --stack out/rectified/rectified.tif -o out/points
+      ici export-pointcloud out/match --calib out/rect/calibration.json --voxel-mm 2 -o out/cloud
+    """
     import numpy as np
 
     from ici_cli.errors import InputError, ProcessingError

@@ -76,6 +76,10 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
 
     Per pixel the pair least likely to have failed (Meier et al. 2014: a fault score from the gradient of the
     SGM score image across the epipolar line), averaged with the pairs that agree with it.
+
+    \b
+    Examples:
+      ici fuse out/h out/v --calib calibration.json -o out/fused
     """
     import numpy as np
 

@@ -154,6 +154,10 @@ def inspect(ctx: click.Context, paths: tuple[str, ...]) -> None:
 
     Reads every image, map, capture and calibration file; checks manifests against their outputs and
     simulated ground truth against its images. Exit code 2 if anything fails.
+
+    \b
+    Examples:
+      ici inspect sample_data/ici out/heights/disparity.tif
     """
     from ici_cli.errors import InputError
 

@@ -52,6 +52,10 @@ def measure(ctx, heightmap, rois, rois_mm, reference):
     HEIGHTMAP is a float TIFF (or PFM) of heights in mm, NaN where unknown. The plane is a least-squares
     fit re-weighted with Tukey's biweight, so specks and glare do not tilt it; flatness is the RMS and
     the 1st–99th percentile spread of the residuals about it.
+
+    \b
+    Examples:
+      ici measure out/points/height_map.tif --roi-mm step=-17,-85,17,-81 --roi-mm stage=-17,-79,17,-75 --reference stage
     """
     from ici_cli.errors import InputError
     from ici_cli.io.maps import read_map

@@ -34,7 +34,13 @@ from ici_cli.cli.common import emit, overwrite_option, run_into_folder
 @click.pass_context
 def rectify(ctx, capture, calib_path, camera_specs, pair_names, rig_name, alpha, line_scan_name, uncalibrated, outdir,
             overwrite):
-    """Rectify images of a calibrated rig, or a multi-line-scan CAPTURE (TIFF + sidecar)."""
+    """Rectify images of a calibrated rig, or a multi-line-scan CAPTURE (TIFF + sidecar).
+
+    \b
+    Examples:
+      ici rectify part/capture.tif --calib calib.json -o out/rectified
+      ici rectify --calib rig.json --camera left=left.png --camera right=right.png -o out/rect
+    """
     if capture:
         from ici_cli.cli.rectify_ici import rectify_capture
 

@@ -38,7 +38,12 @@ log = logging.getLogger("ici_cli")
 @click.pass_context
 def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, write_page,
         wait_s):
-    """Run a pipeline (steps and their options, a TOML file) over capture folders into a workspace."""
+    """Run a pipeline (steps and their options, a TOML file) over capture folders into a workspace.
+
+    \b
+    Examples:
+      ici run pipeline.toml 'incoming/*' -o workspace --executor process --report
+    """
     import glob
 
     from ici_cli.errors import InputError, NoInputMatched, PartialFailure

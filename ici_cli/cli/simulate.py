@@ -88,7 +88,8 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
     doc = (parameters_type.__doc__ or "").strip().splitlines()[0]
     # the module's docstring is the help: its reST literals (``x``) read as plain words on a terminal
     module_doc = (__import__(f"ici_cli.simulate.{kind}", fromlist=["x"]).__doc__ or "").strip().replace("``", "")
-    return click.Command(kind, params=params, callback=run, help=module_doc or doc,
+    example = f"\n\n\b\nExample:\n  ici simulate {kind} out/{kind}" + (" --skew-deg 5 --rows 13" if kind == "ici" else "")
+    return click.Command(kind, params=params, callback=run, help=(module_doc or doc) + example,
                          short_help=module_doc.split(":")[1].strip().split(".")[0] if ":" in module_doc else doc)
 
 

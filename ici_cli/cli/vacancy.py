@@ -295,7 +295,12 @@ def _projector(rig, calibration, frame, reconstruction, to_spaces):
 @overwrite_option
 @click.pass_context
 def fit(ctx, labelled, output, overwrite):
-    """Learn the occupancy model (logistic slope and threshold) from labelled captures."""
+    """Learn the occupancy model (logistic slope and threshold) from labelled captures.
+
+    \b
+    Examples:
+      ici vacancy fit --labelled run1 labels1.json --labelled run2 labels2.json -o model.json
+    """
     import numpy as np
 
     from ici_cli.errors import InputError, ProcessingError
