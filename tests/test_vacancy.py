@@ -110,6 +110,7 @@ def test_five_point_upgrade_on_synthetic_cameras():
     (lambda s: s.update(frame="moon"), "unknown frame 'moon'"),
     (lambda s: s["spaces"][1].update(id=s["spaces"][0]["id"]), "duplicate space ids: A1"),
     (lambda s: s["spaces"][0].update(corners=[[0, 0, 0], [1, 1, 0]]), "four finite"),
+    (lambda s: s.update(units="m"), "units 'm'"),  # corners in metres would make every prism 1000× too small
 ])
 def test_bad_spaces_files_are_refused_in_one_line(tmp_path, change, message):
     from conftest import REPO

@@ -118,6 +118,10 @@ def parse_spaces(document: dict, *, up: np.ndarray | None = None) -> tuple[str, 
         raise ValueError("not an ici spaces file (\"format\": \"ici-spaces\" missing)")
     if document.get("version") != 1:
         raise ValueError(f"spaces file version {document.get('version')!r} is not supported (expected 1)")
+    units = document.get("units", "mm")
+    if units != "mm":
+        # corners and height_mm are read as mm: a file in metres would make every prism 1000× too small
+        raise ValueError(f"units {units!r}: spaces files give corners and height_mm in mm (\"units\": \"mm\")")
     frame = document.get("frame")
     if frame not in FRAMES:
         raise ValueError(f"unknown frame {frame!r} (known: {', '.join(FRAMES)})")
