@@ -23,7 +23,7 @@ log = logging.getLogger("ici_cli")
 
 @click.command(context_settings={"show_default": True})
 @click.argument("pipeline_path", metavar="PIPELINE.toml", type=click.Path(dir_okay=False))
-@click.argument("capture_specs", metavar="CAPTURES...", nargs=-1, required=True)
+@click.argument("capture_specs", metavar="CAPTURES...", nargs=-1)
 @click.option("-o", "--output", "workspace", required=True, type=click.Path(file_okay=False), help="Workspace folder.")
 @click.option("--executor", type=click.Choice(["serial", "process", "dask"]), default="serial",
               help="serial (this process), process (a pool of --workers processes), dask (Dask distributed).")
@@ -31,18 +31,29 @@ log = logging.getLogger("ici_cli")
 @click.option("--scheduler", default=None, help="dask: a scheduler address (tcp://host:8786) or scheduler file.")
 @click.option("--force", is_flag=True, help="Recompute captures that are up to date.")
 @click.option("--validate", "validate_only", is_flag=True, help="Check the pipeline and every capture, compute nothing.")
+@click.option("--watch", "incoming", type=click.Path(file_okay=False), default=None,
+              help="Process each capture folder as it arrives in this folder (instead of CAPTURES), until stopped.")
+@click.option("--settle", "settle_s", type=click.FloatRange(0), default=2.0,
+              help="--watch: a folder is complete when its files did not change for this many seconds.")
+@click.option("--idle-exit", "idle_exit_s", type=click.FloatRange(0), default=None,
+              help="--watch: exit 0 after this many seconds without a new capture (default: watch until stopped).")
 @click.option("--report", "write_page", is_flag=True,
               help="At the end, write WORKSPACE/report.html: a row per capture and its maps and tables (ici report).")
 @click.option("--wait", "wait_s", type=float, default=0.0,
               help="Seconds to wait for the workspace when another run holds it (0 = exit at once with code 2).")
 @click.pass_context
-def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, write_page,
-        wait_s):
+def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, scheduler, force, validate_only, incoming,
+        settle_s, idle_exit_s, write_page, wait_s):
     """Run a pipeline (steps and their options, a TOML file) over capture folders into a workspace.
+
+    With --watch INCOMING it processes each capture folder that appears there (one at a time, as it arrives;
+    the JSON line of each says its latency from arrival to its manifest) and keeps the workspace lock while it
+    watches; SIGTERM stops it with nothing half-written.
 
     \b
     Examples:
       ici run pipeline.toml 'incoming/*' -o workspace --executor process --report
+      ici --json run pipeline.toml --watch incoming -o workspace --idle-exit 600
     """
     import glob
 
@@ -52,6 +63,13 @@ def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, schedul
     from ici_cli.run.workspace import WorkspaceLock
 
     pipeline = parse_pipeline(pipeline_path)
+    if incoming is not None:
+        if capture_specs or validate_only:
+            raise click.UsageError("--watch takes the captures from its folder: give no CAPTURES (and no --validate)")
+        return _watch(ctx, pipeline, Path(incoming), Path(workspace), force=force, settle_s=settle_s,
+                      idle_exit_s=idle_exit_s, write_page=write_page, wait_s=wait_s)
+    if not capture_specs:
+        raise click.UsageError("give CAPTURES (folders, capture TIFFs or patterns), or --watch INCOMING")
     paths = []  # (path, whether a pattern found it)
     for spec in capture_specs:
         if any(ch in spec for ch in "*?["):
@@ -127,6 +145,47 @@ def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, schedul
         settings(ctx).json = False  # the JSON summary line is already out
         raise PartialFailure(f"{summary['failed']} of {len(captures)} captures failed; see failure.json in their "
                              "workspace folders")
+
+
+def _watch(ctx, pipeline, incoming: Path, workspace: Path, *, force, settle_s, idle_exit_s, write_page, wait_s):
+    """Process captures as they arrive in ``incoming`` (one JSON line each under --json), holding the lock."""
+    from ici_cli.run import process_capture
+    from ici_cli.run.watch import arrivals
+    from ici_cli.run.workspace import WorkspaceLock
+
+    calib = pipeline.tables["pipeline"].get("calib")
+    if calib:  # a bad calibration would fail every capture that arrives: refuse to start
+        from ici_cli.io.calibration import read_calibration
+
+        read_calibration(calib)
+    json_lines = settings(ctx).json
+    summary = {"done": 0, "skipped": 0, "failed": 0}
+    start = time.perf_counter()
+    with WorkspaceLock(workspace, wait_s=wait_s):
+        if not json_lines:
+            click.echo(f"watching {incoming} → {workspace} (settle {settle_s:g} s"
+                       + (f", exit after {idle_exit_s:g} s idle)" if idle_exit_s is not None else ")"), err=True)
+        for arrival in arrivals(incoming, settle_s=settle_s, idle_exit_s=idle_exit_s):
+            record = process_capture(pipeline, arrival.capture, workspace, force=force)
+            record["latency_s"] = round(time.monotonic() - arrival.first_seen, 3)  # arrival → its manifest
+            summary[record["status"]] += 1
+            if json_lines:
+                click.echo(json.dumps(record))
+            else:
+                reason = f": {record['error']}" if record["status"] == "failed" else ""
+                click.echo(f"{record['status']:<7} {record['capture']} ({record['latency_s']:.1f} s after it "
+                           f"arrived){reason}")
+            if write_page:
+                from ici_cli.cli.report import write_report
+
+                write_report(workspace, workspace / "report.html", overwrite=True)
+    final = {"ok": True, "summary": summary, "watched": str(incoming), "seconds": round(time.perf_counter() - start, 2),
+             "workspace": str(workspace)}
+    if json_lines:
+        click.echo(json.dumps({"final": True, **final}))
+    else:
+        click.echo(f"watched {incoming} for {final['seconds']:.0f} s: {summary['done']} done, {summary['skipped']} "
+                   f"skipped, {summary['failed']} failed → {workspace}")
 
 
 def _progress(ctx, total: int):
