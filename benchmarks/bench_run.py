@@ -82,6 +82,8 @@ def main() -> None:
                  "vs serial with one cost thread", "outputs identical"], rows))
     print(f"\n- process pool, 2 workers on 2 cores: {serial / results['process'][0]:.2f}× serial, "
           f"{single / results['process'][0]:.2f}× serial with one cost thread (goal ≥ 1.6×)")
+    print(f"- local Dask cluster, 2 single-thread workers: {results['process'][0] / results['dask'][0]:.2f}× the process "
+          "pool's throughput (goal ≥ 0.9×; the cluster's start-up included)")
 
 
 if __name__ == "__main__":

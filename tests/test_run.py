@@ -219,3 +219,38 @@ def test_a_pair_capture_through_the_vacancy_step(tmp_path):
     statuses = {s["id"]: s["status"] for s in json.loads((tmp_path / "ws" / "0800" / "vacancy" / "vacancy.json")
                                                          .read_text())["spaces"]}
     assert statuses == json.loads((lot / "ground_truth" / "occupancy.json").read_text())["status"]
+
+
+def test_local_dask_workers_do_not_trim_malloc():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which made every capture 1.8× slower there (1.31 s
+    against 0.72 s, docs/benchmarks.md): the local cluster of `--executor dask` must start them without it."""
+    import os
+
+    pytest.importorskip("dask.distributed")
+    from ici_cli.run.executors import _dask_client
+
+    client, cluster = _dask_client(1, None)
+    try:
+        values = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+        assert values and all(v is None for v in values.values())
+        assert all(v == "1" for v in client.run(os.environ.get, "ICI_THREADS").values())
+    finally:
+        client.close()
+        cluster.close()
+
+
+def test_the_shipped_dask_config_unsets_malloc_trimming_for_workers_started_by_hand():
+    """scripts/dask/ici.yaml (DASK_CONFIG) is how docs/operations.md starts remote workers: it must remove the
+    variable from the nanny's environment (an environment variable cannot: Dask lower-cases its name)."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("dask.distributed")
+    from conftest import REPO
+
+    code = ("import dask, distributed; e = dask.config.get('distributed.nanny.pre-spawn-environ'); "
+            "print(e.get('MALLOC_TRIM_THRESHOLD_'), dask.config.get('distributed.worker.profile.enabled'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "DASK_CONFIG": str(REPO / "scripts" / "dask")}, check=True).stdout
+    assert out.split() == ["None", "False"]

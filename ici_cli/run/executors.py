@@ -4,7 +4,7 @@ it completes. A task is (pipeline, capture, workspace, force); the record is ``p
 * ``serial``: in this process, one capture after the other (the matcher still uses both cores);
 * ``process``: a pool of worker processes, each pinned to one thread (OpenCV, BLAS/OpenMP and our own two
   cost threads), so N workers use N cores without oversubscription;
-* ``dask``: Dask distributed (``pip install 'ici-cli[dask]'``): an existing scheduler (address or scheduler
+* ``dask``: Dask distributed (``pip install -e '.[dask]'``): an existing scheduler (address or scheduler
   file) or a local cluster of N single-threaded worker processes. Workers need the same ``ici`` and must
   see the captures and the workspace at the same paths (a shared file system).
 
@@ -71,14 +71,25 @@ def _dask_client(workers: int, scheduler: str | None):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
-        raise InputError("the dask executor needs Dask distributed: pip install 'ici-cli[dask]'") from None
+        raise InputError("the dask executor needs Dask distributed: in the project's checkout run "
+                         "`.venv/bin/pip install -e '.[dask]'` (or pip install 'dask[distributed]')") from None
     if scheduler:
         if os.path.isfile(scheduler):
             return Client(scheduler_file=scheduler), None
         return Client(scheduler), None
-    # the environment pins BLAS/OpenMP before the worker process imports NumPy (too late from client.run)
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=50, env={**dict.fromkeys(_THREAD_VARIABLES, "1"), "ICI_THREADS": "1"})
+    import dask
+
+    # the environment pins BLAS/OpenMP before the worker process imports NumPy (too late from client.run). Dask's
+    # nanny also sets MALLOC_TRIM_THRESHOLD_=65536 in its workers: glibc then hands every freed array back to the
+    # system and maps the next one afresh, and touching fresh pages is what this machine is slow at: a capture took
+    # 1.3 s in a Dask worker against 0.7 s in a pool worker. Without it the two are the same. Dask's sampling
+    # profiler (a thread that takes the GIL every 10 ms) is off too: nobody reads it here.
+    # (LocalCluster's env= did not reach the workers' environment here: the nanny's pre-spawn environment does)
+    pinned = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in (*_THREAD_VARIABLES, "ICI_THREADS")}
+    with dask.config.set({**pinned, "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                          "distributed.worker.profile.enabled": False}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=50)
     return Client(cluster), cluster
 
 
@@ -89,6 +100,14 @@ def dask(tasks, *, workers: int = 2, scheduler: str | None = None) -> Iterator[d
     client, cluster = _dask_client(workers, scheduler)
     try:
         client.run(pin_one_thread)
+        trimming = {w for w, value in client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").items() if value}
+        if trimming:
+            import logging
+
+            logging.getLogger("ici_cli").warning(
+                "%d Dask workers run with MALLOC_TRIM_THRESHOLD_ set (Dask's default), which makes ici about 2× slower "
+                "there; start them with DASK_CONFIG pointing at the project's scripts/dask folder (docs/operations.md)",
+                len(trimming))
         futures = [client.submit(_run, task, pure=False) for task in tasks]
         for future in as_completed(futures):
             yield future.result()
