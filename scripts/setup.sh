@@ -40,9 +40,11 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 stamp="$VENV/.ici-installed"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing ici and its Python packages into $VENV (1-3 minutes the first time)" >&2
   "$VENV/bin/python" -m pip install -q --upgrade pip
   "$VENV/bin/python" -m pip install -q -e '.[test]'
   touch "$stamp"
+  echo "setup: done" >&2
 fi
 "$VENV/bin/python" -c 'import open3d, cv2, tifffile, numpy, click, tqdm' \
   || { echo "setup: the installed packages do not import; see the error above" >&2; exit 1; }
