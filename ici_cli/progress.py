@@ -27,3 +27,20 @@ def steps(iterable: Iterable, *, what: str, unit: str, total: int | None = None)
 
     return tqdm(iterable, total=total, desc=what, unit=unit, file=sys.stderr, leave=False, disable=None,
                 dynamic_ncols=True)
+
+
+class _Silent:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def bar(total: int, *, what: str, unit: str):
+    """A bar to ``update()`` by hand (stages of different work), or one that shows nothing; ``close()`` when done."""
+    if not _enabled:
+        return _Silent()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=what, unit=unit, file=sys.stderr, leave=False, disable=None, dynamic_ncols=True)

@@ -73,3 +73,13 @@ def test_a_pipe_shows_no_bar(stack):
                           work / "m_pipe"], capture_output=True, text=True)
     assert run.returncode == 0
     assert run.stderr == ""
+
+
+def test_a_terminal_sees_the_vacancy_reconstruction(tmp_path):
+    sample = REPO / "sample_data" / "parking"
+    stderr, stdout, code = _on_terminal("vacancy", "--spaces", sample / "spaces.json", "--pair", sample / "left.png",
+                                        sample / "right.png", "--calib", sample / "calibration.json", "-o",
+                                        tmp_path / "v")
+    assert code == 0
+    assert "reconstructing" in stderr and "/3 [" in stderr  # stages of 3
+    assert "faculty:" in stdout

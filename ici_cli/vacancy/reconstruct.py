@@ -29,12 +29,20 @@ def dense_points(left: np.ndarray, right: np.ndarray, reference: PinholeCamera, 
     from ici_cli.pointcloud import pinhole_points
     from ici_cli.rectify.pinhole import rectify_pair, remap
 
+    from ici_cli import progress
+
+    stages = progress.bar(3, what="reconstructing (rectify, match, points)", unit="stage")
     rect, maps = rectify_pair(reference, other, pose)
     a, b = remap(left, maps.reference), remap(right, maps.other)
+    stages.update()
     params = MatchParameters(min_disparity=float(np.floor(min_disparity)), max_disparity=float(np.ceil(max_disparity)),
                              fill=False)
     result = match_pair(a, b, params)
-    return pinhole_points(result.disparity, rect), a
+    stages.update()
+    points = pinhole_points(result.disparity, rect)
+    stages.update()
+    stages.close()
+    return points, a
 
 
 def disparity_range(reference: PinholeCamera, other: PinholeCamera, pose: Pose, points: np.ndarray,
@@ -73,7 +81,9 @@ def harris_matches(left: np.ndarray, right: np.ndarray, *, corners: int = 8000, 
 
     a, b = _grey(left).astype(np.float32), _grey(right).astype(np.float32)
     found = []
-    for image in (a, b):
+    from ici_cli import progress
+
+    for image in progress.steps((a, b), what="finding corners", unit="image", total=2):
         pts = cv2.goodFeaturesToTrack(image, corners, quality, 4, useHarrisDetector=True, k=0.04, blockSize=5)
         if pts is None or len(pts) < 8:
             raise ValueError("fewer than 8 Harris corners: the image has no texture")
