@@ -217,6 +217,11 @@ def test_verbose_logs_each_stage_with_its_time(tmp_path):
                             str(rectified / "right.png"), "--max-disparity", "79", "-o", str(tmp_path / "q")],
                            capture_output=True, text=True)
     assert "took" not in quiet.stderr  # INFO only with -v
+    assert "parameters:" not in result.stderr  # the parameters are DEBUG: -vv
+    debug = subprocess.run([sys.executable, "-m", "ici_cli", "-vv", "match", str(rectified / "left.png"),
+                            str(rectified / "right.png"), "--max-disparity", "79", "-o", str(tmp_path / "d")],
+                           capture_output=True, text=True)
+    assert "match parameters:" in debug.stderr and "max_disparity=79" in debug.stderr
 
 
 def test_every_command_explains_every_option_and_shows_an_example():

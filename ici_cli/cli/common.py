@@ -57,6 +57,7 @@ def run_into_folder(ctx: click.Context, *, outdir: Path, overwrite: bool, parame
     command = " ".join(ctx.command_path.split()[1:])
     manifest = Manifest(command=command, parameters=parameters, parameter_sources=parameter_sources(ctx))
     manifest.add_inputs(inputs)
+    log.debug("%s parameters: %s", command, ", ".join(f"{k}={v}" for k, v in parameters.items()))
     if is_up_to_date(outdir, manifest.job_hash) and settings(ctx).recompute:
         overwrite = True  # the same job again: replacing its output loses nothing
     elif is_up_to_date(outdir, manifest.job_hash):
