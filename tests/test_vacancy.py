@@ -244,6 +244,7 @@ def test_unknown_lenses_are_warned_about(tmp_path):
     """sparse-uncalibrated without --calib uses raw pixels (lens distortion not modelled): on the parking sample
     that misjudged 2 of the 8 faculty spaces when measured, so the user is told on stderr; with the lenses known, not."""
     import subprocess
+    import sys
 
     from conftest import REPO
 
@@ -251,11 +252,11 @@ def test_unknown_lenses_are_warned_about(tmp_path):
     common = ["--spaces", sample / "spaces.json", "--pair", sample / "left.png", sample / "right.png",
               "--reconstruction", "sparse-uncalibrated", "--control-points",
               sample / "ground_truth" / "control_points.json"]
-    raw = subprocess.run(["ici", "vacancy", *map(str, common), "-o", str(tmp_path / "raw")], capture_output=True,
+    raw = subprocess.run([sys.executable, "-m", "ici_cli", "vacancy", *map(str, common), "-o", str(tmp_path / "raw")], capture_output=True,
                          text=True)
     assert raw.returncode == 0, raw.stderr
     assert "lenses are unknown" in raw.stderr and "left.png" in raw.stderr
-    known = subprocess.run(["ici", "vacancy", *map(str, common), "--calib", str(sample / "calibration.json"), "-o",
+    known = subprocess.run([sys.executable, "-m", "ici_cli", "vacancy", *map(str, common), "--calib", str(sample / "calibration.json"), "-o",
                             str(tmp_path / "known")], capture_output=True, text=True)
     assert known.returncode == 0, known.stderr
     assert "lenses are unknown" not in known.stderr

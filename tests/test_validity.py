@@ -5,6 +5,7 @@ have a match."""
 from __future__ import annotations
 
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -124,7 +125,7 @@ def test_opencv_reports_its_invalid_pixels_as_rejected():
 
 
 def _ici(*args):
-    return subprocess.run(["ici", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "ici_cli", *map(str, args)], capture_output=True, text=True)
 
 
 def test_cli_writes_validity_and_checks_masks(tmp_path):
