@@ -89,6 +89,7 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
         except IciError as error:
             problems.append(str(error))
     images, maps, stacks, captures = 0, 0, 0, []
+    map_types: set[str] = set()
     sizes = set()
     files = [folder] if folder.is_file() else folder.rglob("*")
     for path in sorted(p for p in files if p.is_file() and not p.name.startswith(".")):
@@ -105,6 +106,10 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
                 stacks += 1
             elif suffix in TIFF_SUFFIXES:
                 read_map(path)
+                import tifffile
+
+                with tifffile.TiffFile(path) as tif:  # the stored type (read_map gives floats)
+                    map_types.add(str(tif.pages[0].dtype))
                 maps += 1
             elif suffix in IMAGE_SUFFIXES:
                 image = read_image(path)
@@ -116,7 +121,7 @@ def inspect_folder(folder: Path) -> tuple[dict, list[str], list[str]]:
     if images:
         lines.append(f"  images        {images} ({', '.join(sorted(sizes))})")
     if maps:
-        lines.append(f"  maps          {maps} float TIFF")
+        lines.append(f"  maps          {maps} TIFF ({', '.join(sorted(map_types))})")
     if stacks:
         lines.append(f"  stacks        {stacks} multi-page TIFF without a sidecar")
     for capture in captures:
