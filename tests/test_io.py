@@ -206,3 +206,25 @@ def test_calibration_not_json(tmp_path):
     path.write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):
         read_calibration(path)
+
+
+def test_a_tiff_that_declares_more_pixels_than_it_holds_is_refused(tmp_path):
+    """A corrupt width and height (60000 × 60000 in a 300-byte file) must be a one-line error, not 3.4 GiB of
+    allocation: a fuzzed capture once had the test process killed for memory."""
+    import struct
+
+    import tifffile
+
+    from ici_cli.errors import InputError
+    from ici_cli.io.images import read_tiff
+
+    path = tmp_path / "small.tif"
+    tifffile.imwrite(path, np.zeros((20, 16), np.uint8), compression="zlib")
+    data = bytearray(path.read_bytes())
+    with tifffile.TiffFile(path) as tif:
+        offsets = [tif.pages[0].tags[name].valueoffset for name in ("ImageWidth", "ImageLength")]
+    for offset in offsets:
+        data[offset:offset + 2] = struct.pack("<H", 60000)
+    (tmp_path / "corrupt.tif").write_bytes(bytes(data))
+    with pytest.raises(InputError, match="declares 60000×60000 uint8 pixels"):
+        read_tiff(tmp_path / "corrupt.tif")

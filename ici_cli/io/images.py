@@ -76,6 +76,22 @@ def _normalise_dtype(array: np.ndarray, path: Path) -> np.ndarray:
     raise InputError(f"unsupported pixel type {array.dtype} (expected uint8, uint16 or float32)", path=path)
 
 
+#: how much larger than its file a TIFF's pixels may be: deflate compresses at most about 1030:1
+MAX_EXPANSION = 2048
+
+
+def _check_declared_size(tif, path: Path) -> None:
+    """Refuse a TIFF whose header declares more pixels than its bytes can hold (a corrupt width or height would
+    otherwise have us allocate, and the kernel kill us for, gigabytes)."""
+    series = tif.series[0]
+    declared = float(np.prod(series.shape, dtype=np.float64)) * np.dtype(series.dtype).itemsize
+    size = path.stat().st_size
+    if declared > max(MAX_EXPANSION * size, 64 << 20):
+        shape = "×".join(str(n) for n in series.shape)
+        raise InputError(f"not a readable TIFF (its header declares {shape} {series.dtype} pixels, "
+                         f"{declared / 2**30:.1f} GiB, more than its {size} bytes can hold: corrupt)", path=path)
+
+
 def read_tiff(path: Path | str) -> np.ndarray:
     """Every page of a TIFF as one array: (H, W[, C]) for one page, (N, H, W[, C]) for several."""
     import tifffile
@@ -88,7 +104,10 @@ def read_tiff(path: Path | str) -> np.ndarray:
     try:
         with tifffile.TiffFile(path) as tif:
             declared = tif.shaped_metadata[0].get("shape") if tif.shaped_metadata else None
+            _check_declared_size(tif, path)
             array = tif.asarray(maxworkers=worker_threads())  # strips decoded in parallel
+    except InputError:
+        raise
     except Exception as exc:  # tifffile raises many types for corrupt files
         raise InputError(f"not a readable TIFF ({type(exc).__name__}: {exc})", path=path) from exc
     finally:

@@ -138,10 +138,20 @@ def _valid_bytes(name: str, tmp: Path) -> bytes:
 
 
 def _check(reader, path: Path) -> None:
+    import resource
+
+    # a corrupt header must not make a reader allocate gigabytes: with 8 GiB of address space to spare such a
+    # reader fails this test with MemoryError instead of having the kernel kill the whole test run
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    in_use = next(int(line.split()[1]) << 10 for line in open("/proc/self/status") if line.startswith("VmSize"))
+    cap = in_use + (8 << 30)  # 8 GiB more than the test process holds already
+    resource.setrlimit(resource.RLIMIT_AS, (cap if hard == resource.RLIM_INFINITY else min(cap, hard), hard))
     try:
         reader(path)
     except IciError as error:
         assert str(error).strip() and "\n" not in str(error).strip()
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 @pytest.mark.parametrize("name", list(_readers()))
