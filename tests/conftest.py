@@ -31,3 +31,16 @@ def small_orthogonal():
     from ici_cli.simulate import simulate
 
     return simulate("orthogonal", width=256, height=192, focal_px=250.0, boards=0)
+
+
+@pytest.fixture(scope="session")
+def small_ici(tmp_path_factory):
+    """A small simulated line-scan capture (96 px wide, 5 rows) with its true calibration, written to a folder."""
+    from ici_cli.io.atomic import OutputFolder
+    from ici_cli.io.sample import write_sample
+    from ici_cli.simulate import simulate
+
+    root = tmp_path_factory.mktemp("ici_sample")
+    with OutputFolder(root / "sample") as out:
+        write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
+    return root / "sample"

@@ -104,18 +104,13 @@ def test_the_page_renders_in_a_browser_with_every_image(outputs, tmp_path):
     assert len(np.unique(shot.reshape(-1, 3)[::7], axis=0)) > 200
 
 
-def test_run_writes_the_workspace_page_with_a_row_per_capture(tmp_path):
-    from ici_cli.io.atomic import OutputFolder
-    from ici_cli.io.sample import write_sample
-    from ici_cli.simulate import simulate
-
-    with OutputFolder(tmp_path / "sample") as out:
-        write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
+def test_run_writes_the_workspace_page_with_a_row_per_capture(tmp_path, small_ici):
+    shutil.copytree(small_ici, tmp_path / "sample")
     for name in ("good", "broken"):
         folder = tmp_path / "captures" / name
         folder.mkdir(parents=True)
         for file in ("capture.tif", "capture.json"):
-            shutil.copy(tmp_path / "sample" / file, folder / file)
+            shutil.copy(small_ici / file, folder / file)
     (tmp_path / "captures" / "broken" / "capture.tif").write_bytes(b"not a tiff")
     (tmp_path / "pipeline.toml").write_text(
         '[pipeline]\nsteps = ["rectify", "match", "export-pointcloud"]\ncalib = "sample/calibration.json"\n'

@@ -31,19 +31,6 @@ def run(*args):
     return CliRunner().invoke(cli, [str(a) for a in args])
 
 
-@pytest.fixture(scope="module")
-def small_ici(tmp_path_factory):
-    """A small simulated line-scan capture (96 px wide, 5 rows) with its true calibration."""
-    from ici_cli.io.atomic import OutputFolder
-    from ici_cli.io.sample import write_sample
-    from ici_cli.simulate import simulate
-
-    root = tmp_path_factory.mktemp("ici_sample")
-    with OutputFolder(root / "sample") as out:
-        write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
-    return root / "sample"
-
-
 def _batch(root: Path, sample: Path, names=("c1", "c2", "c3")) -> Path:
     shutil.copytree(sample, root / "sample", dirs_exist_ok=True)
     for name in names:

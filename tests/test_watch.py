@@ -24,19 +24,6 @@ height-step-um = 50
 """
 
 
-@pytest.fixture(scope="module")
-def small_ici(tmp_path_factory):
-    """A small simulated line-scan capture (96 px wide, 5 rows) with its true calibration."""
-    from ici_cli.io.atomic import OutputFolder
-    from ici_cli.io.sample import write_sample
-    from ici_cli.simulate import simulate
-
-    root = tmp_path_factory.mktemp("watch_sample")
-    with OutputFolder(root / "sample") as out:
-        write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
-    return root / "sample"
-
-
 def _watcher(tmp_path, small_ici, *extra):
     (tmp_path / "pipeline.toml").write_text(PIPELINE.format(calib=small_ici / "calibration.json"))
     (tmp_path / "incoming").mkdir(exist_ok=True)
