@@ -33,6 +33,18 @@ def small_orthogonal():
     return simulate("orthogonal", width=256, height=192, focal_px=250.0, boards=0)
 
 
+#: an `ici run` pipeline for line-scan captures; {calib} is the calibration's path
+LINE_SCAN_PIPELINE = """
+[pipeline]
+steps = ["rectify", "match", "export-pointcloud"]
+calib = "{calib}"
+
+[match]
+height-range-mm = [-0.5, 3.0]
+height-step-um = 50
+"""
+
+
 @pytest.fixture(scope="session")
 def small_ici(tmp_path_factory):
     """A small simulated line-scan capture (96 px wide, 5 rows) with its true calibration, written to a folder."""

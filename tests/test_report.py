@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from ici_cli.cli.main import cli
 
-from conftest import REPO
+from conftest import LINE_SCAN_PIPELINE, REPO
 
 ORTHOGONAL = REPO / "sample_data" / "orthogonal"
 ICI = REPO / "sample_data" / "ici"
@@ -112,9 +112,7 @@ def test_run_writes_the_workspace_page_with_a_row_per_capture(tmp_path, small_ic
         for file in ("capture.tif", "capture.json"):
             shutil.copy(small_ici / file, folder / file)
     (tmp_path / "captures" / "broken" / "capture.tif").write_bytes(b"not a tiff")
-    (tmp_path / "pipeline.toml").write_text(
-        '[pipeline]\nsteps = ["rectify", "match", "export-pointcloud"]\ncalib = "sample/calibration.json"\n'
-        "[match]\nheight-range-mm = [-0.5, 3.0]\nheight-step-um = 50\n")
+    (tmp_path / "pipeline.toml").write_text(LINE_SCAN_PIPELINE.format(calib="sample/calibration.json"))
     result = CliRunner().invoke(cli, ["--json", "run", str(tmp_path / "pipeline.toml"),
                                       str(tmp_path / "captures" / "*"), "-o", str(tmp_path / "ws"), "--report"],
                                 catch_exceptions=False)

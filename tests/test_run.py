@@ -16,15 +16,10 @@ from click.testing import CliRunner
 
 from ici_cli.cli.main import cli
 
-PIPELINE = """
-[pipeline]
-steps = ["rectify", "match", "export-pointcloud"]
-calib = "sample/calibration.json"
+from conftest import LINE_SCAN_PIPELINE
 
-[match]
-height-range-mm = [-0.5, 3.0]
-height-step-um = 50
-"""
+PIPELINE = LINE_SCAN_PIPELINE.format(calib="sample/calibration.json")
+
 
 
 def run(*args):

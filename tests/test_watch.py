@@ -13,19 +13,12 @@ import time
 
 import pytest
 
-PIPELINE = """
-[pipeline]
-steps = ["rectify", "match", "export-pointcloud"]
-calib = "{calib}"
+from conftest import LINE_SCAN_PIPELINE
 
-[match]
-height-range-mm = [-0.5, 3.0]
-height-step-um = 50
-"""
 
 
 def _watcher(tmp_path, small_ici, *extra):
-    (tmp_path / "pipeline.toml").write_text(PIPELINE.format(calib=small_ici / "calibration.json"))
+    (tmp_path / "pipeline.toml").write_text(LINE_SCAN_PIPELINE.format(calib=small_ici / "calibration.json"))
     (tmp_path / "incoming").mkdir(exist_ok=True)
     return subprocess.Popen([sys.executable, "-m", "ici_cli", "--json", "run", str(tmp_path / "pipeline.toml"),
                              "--watch", str(tmp_path / "incoming"), "-o", str(tmp_path / "ws"), "--settle", "0.6",

@@ -77,7 +77,9 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
         if summary["status"] == "skipped":
             lines = [f"{outdir}: up to date (same parameters); nothing rendered"]
         else:
-            details = ", ".join(f"{k.replace('_', ' ')} {_plain(v)}" for k, v in summary["results"].items()
+            from ici_cli.words import in_words
+
+            details = ", ".join(f"{k.replace('_', ' ')} {in_words(v)}" for k, v in summary["results"].items()
                                 if k != "kind")
             lines = [f"simulated {kind} into {outdir} in {took:.1f} s: {details}"]
         emit(ctx, summary, lines)
@@ -91,17 +93,6 @@ def _make_command(kind: str, parameters_type: type) -> click.Command:
     example = f"\n\n\b\nExample:\n  ici simulate {kind} out/{kind}" + (" --skew-deg 5 --rows 13" if kind == "ici" else "")
     return click.Command(kind, params=params, callback=run, help=(module_doc or doc) + example,
                          short_help=module_doc.split(":")[1].strip().split(".")[0] if ":" in module_doc else doc)
-
-
-def _plain(value) -> str:
-    """A summary value in words: lists comma-separated, mappings as "name value", numbers without trailing noise."""
-    if isinstance(value, dict):
-        return ", ".join(f"{k} {_plain(v)}" for k, v in value.items())
-    if isinstance(value, (list, tuple)):
-        return ", ".join(_plain(v) for v in value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
 
 
 class SimulateGroup(click.Group):

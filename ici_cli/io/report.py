@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ici_cli.errors import InputError
 from ici_cli.report import Section, Table, image_figure, map_figure
+from ici_cli.words import in_words
 
 
 def _read_json(path: Path) -> dict | None:
@@ -27,13 +28,7 @@ def _is_output(folder: Path) -> bool:
 
 
 def _plain(value) -> str:
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    if isinstance(value, (list, tuple)):
-        return ", ".join(_plain(v) for v in value)
-    if isinstance(value, dict):
-        return "; ".join(f"{k} {_plain(v)}" for k, v in value.items())
-    return "" if value is None else str(value)
+    return in_words(value, mapping_separator="; ")  # a table cell: "; " between a mapping's entries
 
 
 def _maps(folder: Path, command: str) -> list:
