@@ -4,6 +4,7 @@ threads, the label step, and heights in the user's units."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -58,8 +59,12 @@ def test_the_coarse_grid_is_one_pixel_of_the_widest_view():
     coarse = coarse_parameters(params, [-4.0, -2.0, 2.0, 4.0])
     assert coarse.disparity_step == pytest.approx(0.25)
     assert coarse.min_disparity <= -0.2 - 0.25 + 1e-9 and coarse.max_disparity >= 1.2 + 0.25 - 1e-9
-    assert uses_coarse_to_fine(params, [-4.0, 4.0])
-    assert not uses_coarse_to_fine(MatchParameters(disparity_step=1.0), [-1.0, 1.0])  # nothing finer to find
+    assert uses_coarse_to_fine(params, [-4.0, -2.0, 2.0, 4.0])
+    assert not uses_coarse_to_fine(MatchParameters(disparity_step=1.0), [-2.0, -1.0, 1.0, 2.0])  # nothing finer
+    # too few views, or all on one side, for the refinement to beat the full search (docs/matching.md)
+    assert not uses_coarse_to_fine(params, [-4.0, 4.0])
+    assert not uses_coarse_to_fine(params, [1.0, 2.0, 3.0, 4.0])
+    assert uses_coarse_to_fine(dataclasses.replace(params, search="coarse-to-fine"), [2.0])
     with pytest.raises(ValueError, match="unknown search"):
         uses_coarse_to_fine(MatchParameters(search="fast"), [1.0])
 
@@ -80,6 +85,21 @@ def test_slanted_plane_is_recovered_without_pixel_locking():
     assert np.mean(np.abs(error)) < 0.01
     fraction = np.mod(truth[inner] * 4, 1.0)
     assert abs(np.corrcoef(error.ravel(), fraction.ravel())[0, 1]) < 0.2
+
+
+@pytest.mark.parametrize("baseline", [2.0, -1.0])
+def test_one_view_coarse_to_fine_refines_beyond_its_coarse_grid(baseline):
+    """One view of baseline 2 (or −1) searched coarse to fine: the coarse grid is 0.5 (1) px apart and the
+    refinement must reach every fraction between (it was held within half a fine label of the coarse
+    label, an error of up to a quarter of a coarse label: 0.12 px here)."""
+    h, w = 96, 240
+    truth = np.repeat(np.linspace(0.3, 2.7, w, dtype=np.float32)[None, :], h, 0)
+    reference, view = _views(truth, [0.0, baseline])
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02, search="coarse-to-fine")
+    result = match_views(reference, [view], [baseline], params)
+    error = (result.disparity - truth)[12:-12, 40:-40]
+    # one view is noisier than nine (< 0.01 px above); a sub-pixel match still has mean |error| ≤ 0.05 px
+    assert np.mean(np.abs(error)) < 0.05
 
 
 def test_a_gain_between_views_does_not_bias_the_refinement():

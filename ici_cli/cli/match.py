@@ -50,7 +50,8 @@ HELP = {
                     "accuracy where the labels are much finer than 1/16 px).",
     "search": "Multi-view: coarse-to-fine (SGM on labels one px of the widest view apart, then a continuous "
               "Gauss-Newton refinement: time independent of the label step), full (every label searched), or auto "
-              "(coarse-to-fine where the labels are finer than its grid).",
+              "(coarse-to-fine where the labels are finer than its grid and four or more views lie on both sides of "
+              "the reference).",
     "refine_iterations": "Coarse-to-fine: Gauss-Newton steps of the refinement.",
     "refine_window": "Coarse-to-fine: σ in px of the Gaussian window the refinement sums the residuals over.",
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",

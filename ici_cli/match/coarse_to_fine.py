@@ -33,6 +33,8 @@ CONTRAST_FLOOR = 2.0
 FIT_SIGMA = 1.0
 #: a pair's refinement stays within this many labels of the discrete result
 PAIR_CHANGE = 0.5
+#: ``search="auto"`` searches coarse to fine from this many views (besides the reference), on both sides of it
+AUTO_MIN_VIEWS = 4
 #: a side of the views is used alone where its mean residual is below this fraction of the other side's
 SIDE_RATIO = 0.5
 
@@ -53,7 +55,12 @@ def uses_coarse_to_fine(params: MatchParameters, baselines: list[float]) -> bool
         raise ValueError(f"unknown search {params.search!r} (known: auto, full, coarse-to-fine)")
     if params.search == "auto":
         # worth it where the labels are finer than the coarse grid (sub-pixel light-field and line-scan labels)
-        return params.disparity_step < 1.0 / max(abs(b) for b in baselines) - 1e-12
+        # and the views are enough for the per-pixel refinement to beat SGM over the fine labels: with fewer
+        # than AUTO_MIN_VIEWS, or all on one side of the reference, it is noisier (HCI antinous, BadPix(0.07)
+        # against the full search: one view 24 % vs 18 %, two views on one side 23 vs 17, eight 7.5 vs 8.4)
+        finer = params.disparity_step < 1.0 / max(abs(b) for b in baselines) - 1e-12
+        both_sides = min(baselines) < 0 < max(baselines)
+        return finer and both_sides and len(baselines) >= AUTO_MIN_VIEWS
     return params.search == "coarse-to-fine"
 
 
@@ -234,18 +241,20 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
 
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
-                      valid: np.ndarray, params: MatchParameters) -> np.ndarray:
+                      valid: np.ndarray, params: MatchParameters, *, from_coarse: bool) -> np.ndarray:
     """A discrete result (filled ``start``, its ``valid`` mask) refined by :func:`refine`, then the final
-    filters of ``params`` (median, weighted median; NaN where invalid unless ``params.fill``)."""
+    filters of ``params`` (median, weighted median; NaN where invalid unless ``params.fill``).
+
+    ``from_coarse``: the start is the coarse search's (labels one px of the widest view apart), free to move
+    anywhere; otherwise it is a pair's search over ``params``' own labels and stays within half of one."""
     from ici_cli.match.costs import grey
     from ici_cli.match.refine import median_filter, weighted_median
 
     if not np.isfinite(start).all():  # nothing valid to fill from: start in the middle of the range
         start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
-    pair = len(others) == 1
     disparity = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
-                          occlusion=params.occlusion, max_change=PAIR_CHANGE * params.disparity_step if pair else None)
+                          occlusion=params.occlusion, max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step)
     disparity = median_filter(disparity, params.median)
     if params.denoise == "weighted_median":
         disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)

@@ -337,7 +337,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         if fine or continuous:
             t = time.perf_counter()
             result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
-                                                 result.valid, params)
+                                                 result.valid, params, from_coarse=fine)
             if masks_part is not None and masks_part.reference is not None:
                 result.disparity[~masks_part.reference] = np.nan
             timings["refine_continuous"] = timings.get("refine_continuous", 0.0) + time.perf_counter() - t

@@ -93,7 +93,8 @@ def match_opencv(reference: np.ndarray, other: np.ndarray, params: MatchParamete
         # continuous refinement on the images
         from ici_cli.match.coarse_to_fine import refined_disparity
 
-        disparity = refined_disparity(reference, [other], [1.0], fill_holes(disparity, valid), valid, params)
+        disparity = refined_disparity(reference, [other], [1.0], fill_holes(disparity, valid), valid, params,
+                                      from_coarse=False)
     elif params.fill:
         disparity = median_filter(fill_holes(disparity, valid), params.median)
     if masks is not None and masks.reference is not None:
