@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,3 +57,26 @@ def small_ici(tmp_path_factory):
     with OutputFolder(root / "sample") as out:
         write_sample(out, simulate("ici", width=96, rows=5, intrinsics_boards=0, transport_positions=()))
     return root / "sample"
+
+
+def rig_calibration(path, *, vertical_baseline=60.0, transposed=False, size=(64, 48)):
+    """A calibration file with a reference camera, one to its right (B = 120 mm) and one below it (B =
+    ``vertical_baseline``), pairs ``horizontal`` and ``vertical``; the vertical pair rectified transposed on request."""
+    import cv2
+
+    from ici_cli.cameras import PinholeCamera
+    from ici_cli.io.calibration import write_calibration
+    from ici_cli.rig import Calibration, Pose, Rectification, Rig, StereoPair
+
+    K = np.array([[400.0, 0, (size[0] - 1) / 2], [0, 400.0, (size[1] - 1) / 2], [0, 0, 1]])
+    cams = {n: PinholeCamera(K, np.zeros(5), size) for n in ("ref", "right", "bottom")}
+    poses = {"ref": Pose.identity(), "right": Pose(np.eye(3), [-120.0, 0, 0]),
+             "bottom": Pose(np.eye(3), [0, -vertical_baseline, 0])}
+    pairs = {"horizontal": StereoPair("ref", "right"), "vertical": StereoPair("ref", "bottom")}
+    if transposed:
+        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K, np.zeros(5), K, np.zeros(5), size, np.eye(3),
+                                                    np.array([[0.0], [-vertical_baseline], [0]]),
+                                                    flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        pairs["vertical"] = StereoPair("ref", "bottom", Rectification(R1, R2, P1, P2, Q, size, transposed=True))
+    write_calibration(path, Calibration(cams, {"rig": Rig("ref", poses, pairs)}, {}, {}))
+    return path

@@ -13,6 +13,8 @@ from ici_cli.cli.main import cli
 from ici_cli.fuse import FuseParameters, PairMaps, fault_score, fuse
 from ici_cli.io.maps import read_map, write_map
 
+from conftest import rig_calibration
+
 
 def run(*args):
     return CliRunner().invoke(cli, [str(a) for a in args])
@@ -57,13 +59,13 @@ def test_fusion_picks_per_pixel_and_averages_where_pairs_agree():
     score_h = np.full((40, 40), 0.2)
     score_v = np.full((40, 40), 0.6)
     pairs = [PairMaps("h", d_h, score_h, "horizontal"), PairMaps("v", d_v, score_v, "vertical")]
-    fused = fuse(pairs)
+    fused = fuse(pairs, method="fault")
     # flat scores: no fault anywhere, ties go to the first pair; agreeing pixels are averaged by 1 − m
     assert np.allclose(fused.disparity[:, :20], 10.0)
     assert np.allclose(fused.disparity[:, 25:], (0.8 * 10 + 0.4 * 10.5) / 1.2)
     assert (fused.source[:, 25:] == 2).all() and (fused.source[:, :15] == 0).all()
     d_h[5, 5] = np.nan  # an invalid pixel is taken from the other pair
-    assert fuse(pairs).disparity[5, 5] == 30.0
+    assert fuse(pairs, method="fault").disparity[5, 5] == 30.0
     with pytest.raises(ValueError, match="is 30x40"):
         fuse([pairs[0], PairMaps("v", d_v[:, :30], score_v[:, :30], "vertical")])
 
@@ -85,19 +87,25 @@ def orthogonal_matches():
     mask = lambda n: read_image(gt / n, grayscale=True) > 0  # noqa: E731
     truth = read_map(gt / "disparity_horizontal.tif")  # equal baselines: the same map as disparity_vertical
     both = mask("nonocc_horizontal.png") & mask("nonocc_vertical.png")
-    return h, v, truth, both, mask("horizontal_structures.png"), mask("vertical_structures.png")
+    return h, v, truth, both, mask("horizontal_structures.png"), mask("vertical_structures.png"), reference
 
 
 def _mean_error(d, truth, where):
     return float(np.mean(np.abs(d - truth)[where]))
 
 
-def test_fusion_on_the_orthogonal_rig(orthogonal_matches):
+def _pairs(h, v):
+    return [PairMaps("h", h.disparity, h.score, "horizontal", h.valid),
+            PairMaps("v", v.disparity, v.score, "vertical", v.valid)]
+
+
+@pytest.mark.parametrize("method", ["evidence", "fault"])
+def test_fusion_on_the_orthogonal_rig(orthogonal_matches, method):
     import cv2
 
-    h, v, truth, both, horizontal, vertical = orthogonal_matches
-    pairs = [PairMaps("h", h.disparity, h.score, "horizontal"), PairMaps("v", v.disparity, v.score, "vertical")]
-    fused = fuse(pairs).disparity
+    h, v, truth, both, horizontal, vertical, reference = orthogonal_matches
+    pairs = _pairs(h, v)
+    fused = fuse(pairs, method=method, reference=reference).disparity
     on_h, on_v = horizontal & both, vertical & both
     # each pair fails on the structures parallel to its baseline; fusion takes them from the other pair
     assert _mean_error(fused, truth, on_h) < 0.30 * _mean_error(h.disparity, truth, on_h)
@@ -113,35 +121,24 @@ def test_fusion_on_the_orthogonal_rig(orthogonal_matches):
                                                  _mean_error(v.disparity, truth, far))
 
 
-@pytest.mark.xfail(reason="target: 0.27× measured with Meier et al.'s constants (docs/benchmarks.md); the "
-                          "vertical pair's own fattening of thin bars is the floor", strict=False)
-def test_fusion_target_on_horizontal_structures(orthogonal_matches):
-    h, v, truth, both, horizontal, _ = orthogonal_matches
-    fused = fuse([PairMaps("h", h.disparity, h.score, "horizontal"), PairMaps("v", v.disparity, v.score, "vertical")])
-    on_h = horizontal & both
-    assert _mean_error(fused.disparity, truth, on_h) <= 0.25 * _mean_error(h.disparity, truth, on_h)  # the target for thin structures
-
-
-def _rig_calibration(path, *, vertical_baseline=60.0, transposed=False):
+@pytest.mark.parametrize("method", [
+    "evidence",
+    pytest.param("fault", marks=pytest.mark.xfail(
+        reason="Meier et al.'s constants reach 0.27× (docs/benchmarks.md): the fault score grows the vertical "
+               "pair's own fattening of the bars into the region it takes", strict=True))])
+def test_fusion_target_on_thin_structures(orthogonal_matches, method):
+    """Thin structures of both orientations: fused ≤ 0.25× the mean error of the pair that fails there, and
+    texture 25 px from any structure not degraded (≤ 1.02× the better pair)."""
     import cv2
 
-    from ici_cli.cameras import PinholeCamera
-    from ici_cli.io.calibration import write_calibration
-    from ici_cli.rig import Calibration, Pose, Rectification, Rig, StereoPair
-
-    K = np.array([[400.0, 0, 31.5], [0, 400.0, 23.5], [0, 0, 1]])
-    size = (64, 48)
-    cams = {n: PinholeCamera(K, np.zeros(5), size) for n in ("ref", "right", "bottom")}
-    poses = {"ref": Pose.identity(), "right": Pose(np.eye(3), [-120.0, 0, 0]),
-             "bottom": Pose(np.eye(3), [0, -vertical_baseline, 0])}
-    pairs = {"horizontal": StereoPair("ref", "right"), "vertical": StereoPair("ref", "bottom")}
-    if transposed:
-        R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K, np.zeros(5), K, np.zeros(5), size, np.eye(3),
-                                                    np.array([[0.0], [-vertical_baseline], [0]]),
-                                                    flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
-        pairs["vertical"] = StereoPair("ref", "bottom", Rectification(R1, R2, P1, P2, Q, size, transposed=True))
-    write_calibration(path, Calibration(cams, {"rig": Rig("ref", poses, pairs)}, {}, {}))
-    return path
+    h, v, truth, both, horizontal, vertical, reference = orthogonal_matches
+    fused = fuse(_pairs(h, v), method=method, reference=reference).disparity
+    on_h, on_v = horizontal & both, vertical & both
+    assert _mean_error(fused, truth, on_h) <= 0.25 * _mean_error(h.disparity, truth, on_h)
+    assert _mean_error(fused, truth, on_v) <= 0.25 * _mean_error(v.disparity, truth, on_v)
+    far = both & (cv2.dilate((horizontal | vertical).astype(np.uint8), np.ones((51, 51), np.uint8)) == 0)
+    assert _mean_error(fused, truth, far) <= 1.02 * min(_mean_error(h.disparity, truth, far),
+                                                        _mean_error(v.disparity, truth, far))
 
 
 def _match_dir(folder, disparity, score, *, vertical=None):
@@ -157,17 +154,17 @@ def test_cli_scales_by_the_baseline_ratio_and_transposes_back(tmp_path):
     rng = np.random.default_rng(0)
     truth = rng.uniform(10, 20, (48, 64))  # horizontal pair's units (B = 120 mm)
     score = np.full((48, 64), 0.1)
-    calib = _rig_calibration(tmp_path / "c.json", vertical_baseline=60.0)
+    calib = rig_calibration(tmp_path / "c.json", vertical_baseline=60.0)
     h = _match_dir(tmp_path / "h", truth, score)
     v = _match_dir(tmp_path / "v", truth / 2, score, vertical=True)  # half the baseline: half the disparity
     result = run("--json", "fuse", h, v, "--calib", calib, "-o", tmp_path / "out")
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["results"]["scale_to_first_pair"] == [1.0, 2.0]
+    assert json.loads(result.stdout)["results"]["scale_to_first_pair"] == [1.0, 2.0]
     assert np.allclose(read_map(tmp_path / "out" / "disparity.tif"), truth, rtol=1e-6)
     for name in ("confidence.tif", "score.tif", "source.tif", "fault_horizontal.tif", "fault_vertical.png"):
         assert (tmp_path / "out" / name).is_file()
     # a vertical pair rectified by `ici rectify` is stored (and matched) transposed: its maps come back
-    calib_t = _rig_calibration(tmp_path / "ct.json", vertical_baseline=60.0, transposed=True)
+    calib_t = rig_calibration(tmp_path / "ct.json", vertical_baseline=60.0, transposed=True)
     vt = _match_dir(tmp_path / "vt", (truth / 2).T, score.T, vertical=False)
     result = run("fuse", h, vt, "--calib", calib_t, "-o", tmp_path / "out_t")
     assert result.exit_code == 0, result.output
@@ -176,7 +173,7 @@ def test_cli_scales_by_the_baseline_ratio_and_transposes_back(tmp_path):
 
 def test_cli_errors_name_the_file_and_write_nothing(tmp_path):
     score = np.full((48, 64), 0.1)
-    calib = _rig_calibration(tmp_path / "c.json")
+    calib = rig_calibration(tmp_path / "c.json")
     h = _match_dir(tmp_path / "h", np.full((48, 64), 10.0), score)
     small = _match_dir(tmp_path / "small", np.full((40, 64), 10.0), np.full((40, 64), 0.1), vertical=True)
     result = run("fuse", h, small, "--calib", calib, "-o", tmp_path / "o1")

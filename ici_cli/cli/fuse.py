@@ -6,8 +6,9 @@ in the order of ``--pairs``. A vertical pair matched with ``--vertical`` is alre
 orientation; one matched on the transposed rectified images (``ici rectify`` stores vertical pairs
 transposed) is transposed back. Disparities are brought into the first pair's units by the ratio of f·B.
 Writes OUTDIR/disparity.tif (first pair's units, px, NaN = invalid), confidence.tif (0..1), score.tif (the
-final score c = m + s·f), fault_<pair>.tif per pair (method ``fault``), source.tif (uint8: the index in ``--pairs`` each
-pixel came from, N = an average of agreeing pairs, 255 = invalid), colour previews of the disparity and the fault maps, and manifest.json.
+final score), fault_<pair>.tif per pair (methods ``evidence`` and ``fault``), risk_<pair>.tif and texture_<pair>.tif
+(``evidence``), source.tif (uint8: the index in ``--pairs`` each pixel came from, N = an average of agreeing pairs,
+255 = invalid), colour previews of the disparity and of every intermediate map, and manifest.json.
 """
 
 from __future__ import annotations
@@ -24,13 +25,26 @@ HELP = {
     "sobel_size": "Taps of the 1-D Sobel derivative across the epipolar line (1, 3, 5 or 7).",
     "grow_sigma": "σ (px) of the Gaussian that grows each fault region.",
     "fault_weight": "s in the final score c = m + s·f.",
-    "agreement": "Relative disparity difference under which agreeing pairs are averaged by their scores.",
+    "agreement": "fault: relative disparity difference under which agreeing pairs are averaged by their scores.",
+    "pair_cost_weight": "evidence: weight of ln(the pair's median matching cost) in its risk (a blurred, noisier or "
+                        "aliased view raises it everywhere).",
+    "degraded_ratio": "evidence: a pair whose median matching cost is this many times the best pair's is degraded: "
+                      "used only where it is the pair chosen, never averaged in.",
+    "degraded_roughness": "evidence: … likewise a pair whose disparity noise (px², against its 5×5 median) is this "
+                          "many times the smoothest pair's.",
+    "texture_weight": "evidence: weight of −ln(the reference's gradient energy along the pair's baseline) in its risk.",
+    "texture_sigma": "evidence: σ (px) of the window of the texture evidence.",
+    "fault_evidence": "evidence: weight of Meier et al.'s fault score (above the pair's median) in its risk.",
+    "checks_weight": "evidence: weight of the share of nearby pixels that failed the matcher's checks (valid.tif; "
+                     "left-right, uniqueness, speckles).",
+    "agreement_px": "evidence: pairs within this many px (first pair's units) of the chosen one are averaged.",
 }
 
 
 def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_rectification: bool,
                expected_shape: tuple[int, int] | None):
-    """One pair's maps in the reference orientation, disparity × scale; one-line errors on bad input."""
+    """One pair's maps in the reference orientation, disparity × scale, with its valid.tif where there is one;
+    one-line errors on bad input."""
     import numpy as np
 
     from ici_cli.errors import InputError
@@ -38,10 +52,15 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
     from ici_cli.io.manifest import read_manifest
     from ici_cli.io.maps import read_map
 
+    from ici_cli.io.images import read_tiff
+
     disparity = read_map(folder / "disparity.tif")
     score = read_map(folder / "score.tif")
     if disparity.ndim != 2 or score.shape != disparity.shape:
         raise InputError(f"score.tif is {score.shape} but disparity.tif is {disparity.shape}", path=folder)
+    checked = read_tiff(folder / "valid.tif") > 0 if (folder / "valid.tif").is_file() else None
+    if checked is not None and checked.shape != disparity.shape:
+        raise InputError(f"valid.tif is {checked.shape} but disparity.tif is {disparity.shape}", path=folder)
     if epipolar == "vertical":
         matched_vertical = ((read_manifest(folder) or {}).get("parameters") or {}).get("vertical")
         if matched_vertical is None and not transposed_rectification:
@@ -53,10 +72,38 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
             matched_vertical = disparity.shape == expected_shape
         if not matched_vertical:
             disparity, score = np.ascontiguousarray(disparity.T), np.ascontiguousarray(score.T)
+            checked = None if checked is None else np.ascontiguousarray(checked.T)
     if expected_shape is not None and disparity.shape != expected_shape:
         raise InputError(f"pair {name!r} is {disparity.shape[1]}x{disparity.shape[0]} in the reference orientation "
                          f"but the first pair is {expected_shape[1]}x{expected_shape[0]}", path=folder)
-    return PairMaps(name, disparity.astype(np.float64) * scale, score.astype(np.float64), epipolar)
+    return PairMaps(name, disparity.astype(np.float64) * scale, score.astype(np.float64), epipolar, checked)
+
+
+def _reference_image(folder: Path, given: str | None, shape: tuple[int, int]):
+    """The reference image for the texture evidence: ``given``, else the left image of the first pair's match
+    (its manifest names it), else None (with a warning: the texture term is left out)."""
+    from ici_cli.cli.common import log
+    from ici_cli.errors import InputError
+    from ici_cli.io.images import read_image
+    from ici_cli.io.manifest import read_manifest
+
+    path = Path(given) if given else None
+    if path is None:
+        named = ((read_manifest(folder) or {}).get("results") or {}).get("reference_image")
+        path = Path(named) if named and Path(named).is_file() else None
+        if path is None:
+            log.warning("%s: its manifest names no reference image that exists; fusing without the texture evidence "
+                        "(give --reference)", folder)
+            return None, None
+    image = read_image(path)
+    if image.shape[:2] != shape and not given:
+        log.warning("%s: is %dx%d, not the maps' %dx%d; fusing without the texture evidence (give --reference)",
+                    path, image.shape[1], image.shape[0], shape[1], shape[0])
+        return None, None
+    if image.shape[:2] != shape:
+        raise InputError(f"is {image.shape[1]}x{image.shape[0]} but the maps are {shape[1]}x{shape[0]} (the "
+                         "reference image in the first pair's orientation)", path=path)
+    return image, path
 
 
 @click.command(context_settings={"show_default": True})
@@ -66,20 +113,28 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
 @click.option("--rig", "rig_name", default=None, help="The rig (default: the only one).")
 @click.option("--pairs", "pair_names", type=ListOf(str), default=None,
               help="Pair names, one per MATCH_DIR in order (default: horizontal,vertical).")
-@click.option("--method", type=click.Choice(list(METHODS)), default="fault",
-              help="fault: Meier et al.'s failure prediction; average: score-weighted average; lowest-score.")
+@click.option("--method", type=click.Choice(list(METHODS)), default="evidence",
+              help="evidence: Meier et al.'s failure prediction with whole-pair, texture and check evidence; "
+                   "fault: Meier et al. 2014 exactly; average: score-weighted average; lowest-score.")
+@click.option("--reference", "reference_path", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="The reference image, in the first pair's orientation, for the texture evidence (default: the "
+                   "left image of the first pair's `ici match`, from its manifest).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @overwrite_option
 @click.pass_context
-def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, overwrite, **values):
+def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_path, outdir, overwrite, **values):
     """Fuse the disparity maps of two (or more) pairs that share the reference camera.
 
-    Per pixel the pair least likely to have failed (Meier et al. 2014: a fault score from the gradient of the
-    SGM score image across the epipolar line), averaged with the pairs that agree with it.
+    Per pixel the pair least likely to have failed, averaged with the pairs that agree with it. The default
+    (evidence) weighs Meier et al.'s 2014 fault score (the gradient of the SGM score image across the epipolar
+    line) with the texture along each baseline and the matcher's checks, and treats a pair that is worse as a
+    whole (higher matching cost or noisier disparities everywhere: a view out of focus, noisy, aliased) as
+    degraded: it fills in only where the others fail. --method fault is Meier et al.'s method exactly.
 
     \b
     Examples:
       ici fuse out/h out/v --calib calibration.json -o out/fused
+      ici fuse out/right out/down out/left out/up --pairs right,down,left,up --calib lf.json -o out/fused
     """
     import numpy as np
 
@@ -108,7 +163,10 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
                 raise InputError(f"has no {file}: fusion needs an `ici match` output with its score map", path=folder)
     unit = calibration.disparity_per_inverse_depth(name, names[0])
     scales = [unit / calibration.disparity_per_inverse_depth(name, pair) for pair in names]  # into pair 1's px
-    inputs = [Path(calib_path)] + [f / file for f in folders for file in ("disparity.tif", "score.tif")]
+    inputs = [Path(calib_path)] + [f / file for f in folders for file in ("disparity.tif", "score.tif", "valid.tif")
+                                   if (f / file).is_file()]
+    if reference_path:
+        inputs.append(Path(reference_path))
 
     def work(out, manifest):
         from ici_cli.fuse import fuse as fuse_maps
@@ -123,8 +181,10 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
                                   shape)
                 shape = maps.disparity.shape
                 pairs.append(maps)
+            reference, used = (_reference_image(folders[0], reference_path, shape) if method == "evidence"
+                               else (None, None))
         with manifest.stage("fuse"):
-            fused = fuse_maps(pairs, params, method=method)
+            fused = fuse_maps(pairs, params, method=method, reference=reference)
         with manifest.stage("write"):
             write_map(out.path("disparity.tif"), fused.disparity,
                       metadata={"units": f"px of pair {names[0]}", "invalid": "NaN"})
@@ -135,8 +195,18 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
             for pair, fault in fused.fault_scores.items():
                 write_map(out.path(f"fault_{pair}.tif"), fault, metadata={"meaning": "epipolar fault score"})
                 write_preview(out.path(f"fault_{pair}.png"), fault)
+            meanings = {"risk": "risk of the pair (lower is better)",
+                        "texture": "share of the gradient energy along the pair's baseline"}
+            for key, value in fused.maps.items():
+                write_map(out.path(f"{key}.tif"), value, metadata={"meaning": meanings[key.split("_", 1)[0]]})
+                write_preview(out.path(f"{key}.png"), value)
         finite = np.isfinite(fused.disparity)
+        extra = {} if method != "evidence" else {
+            "reference_image": str(used) if used else None,
+            "median_cost": {p: round(v, 4) for p, v in fused.pair_costs.items()},
+            "degraded_pairs": list(fused.degraded)}
         return {
+            **extra,
             "method": method, "pairs": names,
             "scale_to_first_pair": [round(v, 6) for v in scales],
             "valid_percent": round(100 * float(finite.mean()), 2),
@@ -152,6 +222,12 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, outdir, over
              [f"fused {len(names)} pairs ({method}) into {outdir}: {res['valid_percent']} % valid; taken from "
               + ", ".join(f"{p} {v} %" for p, v in res["taken_percent"].items())
               + f", averaged {res['averaged_percent']} %"])
+    if summary["status"] != "skipped":
+        for pair in res.get("degraded_pairs", []):
+            others = ", ".join(f"{p} {c:.2f}" for p, c in res["median_cost"].items() if p != pair)
+            lines.append(f"pair {pair} looks degraded (median matching cost {res['median_cost'][pair]:.2f}; {others}, "
+                         "or noisier disparities): it fills in only where the other pairs fail; check its focus, "
+                         "exposure and calibration")
     emit(ctx, summary, lines)
 
 

@@ -226,7 +226,10 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                 except ValueError as exc:
                     raise InputError(str(exc), path=views) from exc
         with manifest.stage("write"):
-            return _write_result(out, result)
+            results = _write_result(out, result)
+        if views is None:  # `ici fuse` reads the reference image from here (its texture evidence)
+            results["reference_image"] = str(Path(left).resolve())
+        return results
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite, parameters=parameters,
                               inputs=inputs, work=work)

@@ -1,6 +1,7 @@
 """What real cameras do to the grey levels of one view and not the other: exposure (gain), black level
-(offset), tone curve (gamma), lens vignetting and uneven lighting. Used to perturb a view of a real pair or
-a rendered one by a known amount, so that a matcher's robustness to each can be measured.
+(offset), tone curve (gamma), lens vignetting and uneven lighting; and what makes one camera of a rig worse as a
+whole: defocus, a noisier sensor, aliasing. Used to perturb a view of a real pair or a rendered one by a known
+amount, so that a matcher's (or a fusion's) robustness to each can be measured.
 
 Every function takes grey levels on the 8-bit scale (uint8 or float) and returns uint8, clipped at 0 and 255
 as a camera clips.
@@ -56,6 +57,31 @@ def lighting_gradient(image: np.ndarray, change: float) -> np.ndarray:
     return _to_camera(_per_pixel(image, np.broadcast_to(ramp[None, :], image.shape[:2])))
 
 
+def defocus(image: np.ndarray, sigma: float) -> np.ndarray:
+    """Out of focus: a Gaussian blur of σ px."""
+    import cv2
+
+    return _to_camera(cv2.GaussianBlur(np.asarray(image, np.float32), (0, 0), sigma))
+
+
+def sensor_noise(image: np.ndarray, sigma: float, seed: int = 9) -> np.ndarray:
+    """A noisier sensor or a shorter exposure: Gaussian noise of σ grey levels (seeded, so tables repeat)."""
+    rng = np.random.default_rng(seed)
+    return _to_camera(np.asarray(image, np.float32) + rng.normal(0, sigma, image.shape).astype(np.float32))
+
+
+def aliasing(image: np.ndarray, factor: float) -> np.ndarray:
+    """A sensor ``factor`` times coarser without an optical low-pass: every factor-th pixel kept, interpolated
+    back (bilinear) onto the same pixel grid, so the view is aliased but not shifted."""
+    import cv2
+
+    step = int(round(factor))
+    small = np.asarray(image, np.float32)[::step, ::step]
+    h, w = image.shape[:2]
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32) / step, np.arange(h, dtype=np.float32) / step)
+    return _to_camera(cv2.remap(small, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT))
+
+
 @dataclass(frozen=True)
 class Perturbation:
     """One named change of a view's grey levels, for tables."""
@@ -75,4 +101,11 @@ BETWEEN_VIEWS = (
     Perturbation("offset −40", offset, -40.0), Perturbation("offset +40", offset, 40.0),
     Perturbation("gamma 0.7", gamma, 0.7), Perturbation("gamma 1.4", gamma, 1.4),
     Perturbation("vignetting 30 %", vignetting, 0.3), Perturbation("lighting gradient ±25 %", lighting_gradient, 0.5),
+)
+
+#: one camera of a rig worse as a whole: out of focus (σ 2 px), a noisier sensor (σ 10 grey levels), aliased
+#: (half the resolution, no low-pass)
+ONE_CAMERA_WORSE = (
+    Perturbation("blurred", defocus, 2.0), Perturbation("noisier", sensor_noise, 10.0),
+    Perturbation("aliased", aliasing, 2.0),
 )
