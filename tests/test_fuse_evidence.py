@@ -24,35 +24,11 @@ from ici_cli.simulate.radiometry import ONE_CAMERA_WORSE
 DEGRADE = {p.name: p for p in ONE_CAMERA_WORSE}
 
 
-def _plane_scene(h=160, w=200, seed=3):
-    """A textured slanted plane (disparity 6 … 13 px) seen by a reference, a camera to its right and one below
-    with equal baselines: I_right(x − d, y) = I_bottom(x, y − d) = I_ref(x, y). Rendered by Lanczos resampling of
-    one texture (the disparity solved by fixed-point iteration), 8-bit with σ 1 grey level of noise."""
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    pad = 40
-    texture = cv2.GaussianBlur(rng.uniform(0, 255, (h + 2 * pad, w + 2 * pad)).astype(np.float32), (0, 0), 1.2)
-    texture = np.clip(texture - texture.mean() + 128, 0, 255)
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    truth = 6 + 4 * xx / w + 3 * yy / h
-
-    def render(axis):
-        xs, ys = xx.copy(), yy.copy()
-        for _ in range(20):
-            if axis == 0:
-                xs = xx + cv2.remap(truth, xs, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            else:
-                ys = yy + cv2.remap(truth, xx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return cv2.remap(texture, xs + pad, ys + pad, cv2.INTER_LANCZOS4)
-
-    camera = lambda a: np.clip(np.round(a + rng.normal(0, 1.0, a.shape)), 0, 255).astype(np.uint8)  # noqa: E731
-    return camera(texture[pad:pad + h, pad:pad + w]), camera(render(0)), camera(render(1)), truth
-
-
 @pytest.fixture(scope="module")
 def plane_scene():
-    return _plane_scene()
+    from ici_cli.simulate.orthogonal import plane_triplet
+
+    return plane_triplet()
 
 
 def _bad(d, truth, threshold, where=np.s_[20:-20, 30:-30]):
@@ -176,14 +152,14 @@ def test_light_field_two_and_four_directions(antinous):
     two = [antinous["right"], antinous["down"]]
     fused = _badpix(fuse(two, reference=reference).disparity, truth)
     naive = _badpix(fuse(two, method="average").disparity, truth)
-    assert fused < naive  # below the naive average (measured 13.8 against 14.1)
+    assert fused < naive  # below the naive average (measured 14.01 against 14.12)
     four = two + [antinous["left"], antinous["up"]]
     best = min(_badpix(p.disparity, truth) for p in four)
     assert _badpix(fuse(four, reference=reference).disparity, truth) <= 0.75 * best  # measured 0.65×
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="not met: two step-2 pairs fuse to 0.83× the better pair (docs/fusion.md: their errors "
+@pytest.mark.xfail(reason="not met: two step-2 pairs fuse to 0.85× the better pair (docs/fusion.md: their errors "
                           "are correlated sub-pixel noise; no evidence tells which of two close values is right)",
                    strict=True)
 def test_light_field_two_pairs_target(antinous):

@@ -32,12 +32,15 @@ HELP = {
                       "used only where it is the pair chosen, never averaged in.",
     "degraded_roughness": "evidence: … likewise a pair whose disparity noise (px², against its 5×5 median) is this "
                           "many times the smoothest pair's.",
-    "texture_weight": "evidence: weight of −ln(the reference's gradient energy along the pair's baseline) in its risk.",
+    "texture_weight": "evidence: weight of −ln(the reference's gradient energy along the pair's baseline) in its "
+                      "risk.",
     "texture_sigma": "evidence: σ (px) of the window of the texture evidence.",
     "fault_evidence": "evidence: weight of Meier et al.'s fault score (above the pair's median) in its risk.",
     "checks_weight": "evidence: weight of the share of nearby pixels that failed the matcher's checks (valid.tif; "
                      "left-right, uniqueness, speckles).",
     "agreement_px": "evidence: pairs within this many px (first pair's units) of the chosen one are averaged.",
+    "blend_temperature": "evidence: where sound pairs disagree they are blended by exp(−risk/τ) (0 = the lowest "
+                         "risk alone).",
 }
 
 
@@ -189,7 +192,9 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
             write_map(out.path("disparity.tif"), fused.disparity,
                       metadata={"units": f"px of pair {names[0]}", "invalid": "NaN"})
             write_map(out.path("confidence.tif"), fused.confidence)
-            write_map(out.path("score.tif"), fused.score, metadata={"meaning": "final score c = m + s·f, lower is better"})
+            meaning = ("final score c = m + s·f, lower is better" if method == "fault" else
+                       "matching cost of the pairs taken, lower is better")
+            write_map(out.path("score.tif"), fused.score, metadata={"meaning": meaning})
             write_tiff(out.path("source.tif"), np.where(fused.source < 0, 255, fused.source).astype(np.uint8))
             write_preview(out.path("disparity.png"), fused.disparity)
             for pair, fault in fused.fault_scores.items():

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ici_cli.match.validity import LOW_TEXTURE
+
 EPIPOLAR = ("horizontal", "vertical")
 
 
@@ -66,6 +68,7 @@ class FuseParameters:
     fault_evidence: float = 20.0  # Meier et al.'s fault score f (typically 0.05 … 0.4), in units of the risk
     checks_weight: float = 2.0  # share of the pixels (Gaussian of grow_sigma) that failed the matcher's checks
     agreement_px: float = 1.0  # px of the first pair: pairs this close to the chosen one are averaged
+    blend_temperature: float = 0.5  # τ: sound pairs that disagree are blended by exp(−risk/τ); 0 = lowest risk only
 
     def __post_init__(self) -> None:
         if self.sobel_size not in (1, 3, 5, 7):
@@ -74,7 +77,7 @@ class FuseParameters:
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name.replace('_', ' ')} must be ≥ 1, got {getattr(self, name)}")
         for name in ("score_sigma", "grow_sigma", "fault_weight", "agreement", "pair_cost_weight", "texture_weight",
-                     "texture_sigma", "fault_evidence", "checks_weight", "agreement_px"):
+                     "texture_sigma", "fault_evidence", "checks_weight", "agreement_px", "blend_temperature"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name.replace('_', ' ')} must be ≥ 0, got {getattr(self, name)}")
 
@@ -217,18 +220,22 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
     its score happens to look better, makes the fused map worse than the good pair alone. So each pair k gets a
     risk at every pixel (lower is better; ``params`` holds the weights):
 
-    * whole-pair evidence ``pair_cost_weight · ln(c_k + 0.01)``, c_k its median matching cost; a pair whose c_k
-      is over ``degraded_ratio`` times the best pair's is *degraded*: used only where it is the chosen one;
-    * texture evidence ``− texture_weight · ln(T_k)``, T_k the reference's gradient energy along its baseline
-      (:func:`texture_along`, σ ``texture_sigma``): a pair fails where the image has no gradient along it;
-    * Meier et al.'s fault score ``fault_evidence · f_k`` (grown over σ ``grow_sigma``, a regional decision);
+    * whole-pair evidence ``pair_cost_weight · ln(c_k + 0.01)``, c_k its median matching cost (:func:`pair_cost`);
+    * texture evidence ``− texture_weight · ln(T_k + σ²/2)``, T_k the reference's gradient energy along its
+      baseline (:func:`texture_along`, σ ``texture_sigma``; σ²/2 that of camera noise of σ LOW_TEXTURE grey
+      levels): a pair fails where the image has no gradient along it;
+    * Meier et al.'s fault score above the pair's own median, ``fault_evidence · max(f_k − median f_k, 0)``
+      (grown over σ ``grow_sigma``: a regional decision);
     * the share of pixels around (Gaussian of σ ``grow_sigma``) that failed the matcher's own checks
       (``checks_weight``; the left-right check, uniqueness, speckles: ``PairMaps.checked``).
 
-    The agreeing pairs are averaged with equal weights (the matching cost or texture as weights made the
-    average noisier on HCI light fields). The texture evidence needs ``reference`` (the reference image); without
-    it that term is left out. Score: mean cost of the averaged pairs; confidence: 1 − that, times the share of
-    the usable (valid, not degraded) pairs that agree.
+    A pair whose median cost is over ``degraded_ratio`` times the best pair's, or whose disparity noise
+    (:func:`pair_roughness`) is over ``degraded_roughness`` times the smoothest pair's, is *degraded*: it is
+    used only where it is the chosen one and no sound pair agrees with it. The agreeing pairs are averaged with
+    equal weights (the matching cost or texture as weights made the average noisier on HCI light fields); where
+    sound pairs disagree they are blended by exp(−risk/``blend_temperature``). The texture evidence needs
+    ``reference`` (the reference image); without it that term is left out. Score: mean cost of the averaged
+    pairs; confidence: 1 − that, times the share of the usable (valid, not degraded) pairs that agree.
     """
     _check(pairs)
     faults = {p.name: fault_score(p.score, p.epipolar, params) for p in pairs}
@@ -244,7 +251,9 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
     textures = ([texture_along(reference, p.epipolar, params.texture_sigma) for p in pairs]
                 if reference is not None and params.texture_weight > 0 else None)
     if textures is not None:
-        floor = 1e-3 * float(np.mean([t.mean() for t in textures])) + 1e-12  # a blank image has no texture at all
+        # the gradient energy of camera noise alone (σ LOW_TEXTURE grey levels: a central difference has variance
+        # σ²/2): where both pairs' texture is below it their ratio is noise and says nothing
+        floor = LOW_TEXTURE ** 2 / 2
     maps, risks = {}, []
     for k, p in enumerate(pairs):
         # the fault score above the pair's own median: a pair whose score varies more everywhere (a sharper view,
@@ -270,12 +279,27 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
     # pair alone (it says the same, less noisily); where none agrees, the degraded pair alone
     sound = agree & ~degraded[:, None, None]
     agree = np.where(sound.any(axis=0)[None], sound, agree & (index == chosen[None]))
+    # where sound pairs disagree, the evidence is often not decisive (both wrong, near an occlusion): their
+    # disparities blended by exp(−risk/τ) cost less squared error than a hard choice, and a clear risk
+    # difference still picks one (HCI antinous, right + down pairs: MSE×100 16.3 → 14.3 at step 1, 19.7 → 17.3 at
+    # step 2, where the pairs alone have 12.6 and 16.9; BadPix(0.07) 13.77 → 14.01 at step 2)
+    sound_valid = valid & ~degraded[:, None, None]
+    undecided = (sound_valid.sum(axis=0) >= 2) & ((agree & sound_valid).sum(axis=0) < 2)
+    if params.blend_temperature > 0 and undecided.any():
+        lowest = np.where(sound_valid, risk, np.inf).min(axis=0)
+        with np.errstate(invalid="ignore", over="ignore"):
+            w = np.where(sound_valid, np.exp(-(risk - lowest[None]) / params.blend_temperature), 0.0)
+            blend = (w * np.where(sound_valid, d, 0.0)).sum(axis=0) / w.sum(axis=0)
+    else:
+        undecided = np.zeros_like(undecided)
     count = agree.sum(axis=0)
     usable = np.maximum((valid & (~degraded[:, None, None] | (index == chosen[None]))).sum(axis=0), 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         disparity = np.where(agree, d, 0.0).sum(axis=0) / count
         score = np.where(agree, m, 0.0).sum(axis=0) / count
     disparity = np.where(count > 0, disparity, np.nan)
+    if undecided.any():
+        disparity = np.where(undecided, blend, disparity)
     source = np.where(count >= 2, len(pairs), chosen)
     fused = _finish(disparity, score, source, faults, confidence=(1.0 - score) * count / usable)
     fused.maps, fused.pair_costs = maps, costs

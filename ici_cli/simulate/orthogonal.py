@@ -133,3 +133,36 @@ def simulate_orthogonal(p: OrthogonalParameters) -> Sample:
         "horizontal_structure_px": int(h_mask.sum()), "vertical_structure_px": int(v_mask.sum()),
     }
     return sample
+
+
+def plane_triplet(width: int = 200, height: int = 160, seed: int = 3, noise: float = 1.0):
+    """A textured slanted plane (disparity 6 … 13 px, no structures) seen by the reference, a camera to its right
+    and one below it with equal baselines: ``right(x − d, y) = bottom(x, y − d) = reference(x, y)``.
+
+    Returns (reference, right, bottom, disparity (H, W) float32 px). The views are Lanczos resamplings of one
+    blurred random texture (the disparity at each view pixel solved by fixed-point iteration), rounded to 8 bits
+    with Gaussian noise of ``noise`` grey levels. Both pairs see the plane equally well, so a fusion's response
+    to one camera made worse (ici_cli.simulate.radiometry.ONE_CAMERA_WORSE) is measured on its own.
+    """
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    pad = 40
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (height + 2 * pad, width + 2 * pad)).astype(np.float32), (0, 0), 1.2)
+    texture = np.clip(texture - texture.mean() + 128, 0, 255)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    disparity = (6 + 4 * xx / width + 3 * yy / height).astype(np.float32)
+
+    def render(along_x: bool):
+        xs, ys = xx.copy(), yy.copy()
+        for _ in range(20):
+            if along_x:
+                xs = xx + cv2.remap(disparity, xs, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            else:
+                ys = yy + cv2.remap(disparity, xx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(texture, xs + pad, ys + pad, cv2.INTER_LANCZOS4)
+
+    def camera(values):
+        return np.clip(np.round(values + rng.normal(0, noise, values.shape)), 0, 255).astype(np.uint8)
+
+    return camera(texture[pad:pad + height, pad:pad + width]), camera(render(True)), camera(render(False)), disparity
