@@ -49,6 +49,11 @@ def _maps(folder: Path, command: str) -> list:
     add_map("confidence.tif", "Confidence", "(0 … 1)", low=0.0, high=1.0)
     for fault in sorted(folder.glob("fault_*.tif")):
         add_map(fault.name, f"Fault score of the {fault.stem[len('fault_'):]} pair (Meier et al. 2014)", "")
+    for texture in sorted(folder.glob("texture_*.tif")):
+        add_map(texture.name, f"Share of the texture along the {texture.stem[len('texture_'):]} pair's baseline",
+                "(0 … 1)", low=0.0, high=1.0)
+    for risk in sorted(folder.glob("risk_*.tif")):
+        add_map(risk.name, f"Risk of the {risk.stem[len('risk_'):]} pair (lower is better)", "")
     for name, title in (("overlay.png", "Spaces on the reference image (green vacant, red occupied, yellow "
                                         "unknown)"), ("all_in_focus.png", "All-in-focus texture")):
         if (folder / name).is_file():
