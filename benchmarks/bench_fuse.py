@@ -69,7 +69,7 @@ def _light_field():
         # PROVENANCE.md: I_{row,col}(y − d·(row−4), x − d·(col−4)) = I_040(y, x): Cam040+9k is k rows below
         other = view(index) if perturb is None else perturb(view(index))
         r = match_views(reference, [other], [baseline], params, transpose=epipolar == "vertical")
-        return PairMaps(name, r.disparity, r.score, epipolar, r.valid)
+        return PairMaps(name, r.disparity, r.score, epipolar, r.valid, r.cost)
 
     return truth, reference, pair
 
@@ -156,8 +156,8 @@ def whole_pair() -> str:
 
     def match(r, b):
         h, v = match_pair(reference, r, params), match_pair(reference, b, params, transpose=True)
-        return [PairMaps("right", h.disparity, h.score, "horizontal", h.valid),
-                PairMaps("down", v.disparity, v.score, "vertical", v.valid)]
+        return [PairMaps("right", h.disparity, h.score, "horizontal", h.valid, h.cost),
+                PairMaps("down", v.disparity, v.score, "vertical", v.valid, v.cost)]
 
     clean = match(right, bottom)
     add("simulated plane", "clean", clean, reference, bad_plane)
@@ -195,8 +195,8 @@ def orthogonal() -> str:
     params = MatchParameters(min_disparity=8, max_disparity=43)  # as in scripts/demo.sh
     h = match_pair(reference, read_image(os.path.join(folder, "right.png")), params)
     v = match_pair(reference, read_image(os.path.join(folder, "bottom.png")), params, transpose=True)
-    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid),
-             PairMaps("vertical", v.disparity, v.score, "vertical", v.valid)]
+    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid, h.cost),
+             PairMaps("vertical", v.disparity, v.score, "vertical", v.valid, v.cost)]
     fused, seconds = _fused(pairs, reference)
 
     def cells(d, where):

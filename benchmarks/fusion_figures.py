@@ -79,8 +79,8 @@ def orthogonal() -> None:
     params = MatchParameters(min_disparity=8, max_disparity=43)  # as in scripts/demo.sh
     h = match_pair(reference, read_image(os.path.join(folder, "right.png")), params)
     v = match_pair(reference, read_image(os.path.join(folder, "bottom.png")), params, transpose=True)
-    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid),
-             PairMaps("vertical", v.disparity, v.score, "vertical", v.valid)]
+    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid, h.cost),
+             PairMaps("vertical", v.disparity, v.score, "vertical", v.valid, v.cost)]
     truth = read_map(os.path.join(folder, "ground_truth", "disparity_horizontal.tif"))
     _figure(os.path.join(IMAGES, "fusion_orthogonal.jpg"), reference, pairs, truth, error_scale=3.0)
 

@@ -95,8 +95,8 @@ def _mean_error(d, truth, where):
 
 
 def _pairs(h, v):
-    return [PairMaps("h", h.disparity, h.score, "horizontal", h.valid),
-            PairMaps("v", v.disparity, v.score, "vertical", v.valid)]
+    return [PairMaps("h", h.disparity, h.score, "horizontal", h.valid, h.cost),
+            PairMaps("v", v.disparity, v.score, "vertical", v.valid, v.cost)]
 
 
 @pytest.mark.parametrize("method", ["evidence", "fault"])

@@ -50,8 +50,8 @@ def test_a_pair_worse_as_a_whole_does_not_pull_the_fusion_down(plane_scene, case
     params = MatchParameters(min_disparity=0, max_disparity=23)
     h, v = match_pair(reference, right, params), match_pair(reference, bottom, params, transpose=True)
     v_disparity = v.disparity * (1.005 if kind == "baseline" else 1.0)  # the calibration's vertical baseline off
-    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid),
-             PairMaps("vertical", v_disparity, v.score, "vertical", v.valid)]
+    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid, h.cost),
+             PairMaps("vertical", v_disparity, v.score, "vertical", v.valid, v.cost)]
     fused = fuse(pairs, reference=reference)
     better = min(_bad(h.disparity, truth, 0.25), _bad(v_disparity, truth, 0.25))
     assert _bad(fused.disparity, truth, 0.25) <= 1.02 * better + 1e-9
@@ -114,7 +114,7 @@ def antinous():
     def pair(name, index, baseline, epipolar, degrade=None):
         other = view(index) if degrade is None else degrade(view(index))
         r = match_views(reference, [other], [baseline], params, transpose=epipolar == "vertical")
-        return PairMaps(name, r.disparity, r.score, epipolar, r.valid)
+        return PairMaps(name, r.disparity, r.score, epipolar, r.valid, r.cost)
 
     return {"truth": read_pfm(folder / "gt_disp_lowres.pfm"), "reference": reference, "pair": pair,
             "right": pair("right", 42, 2, "horizontal"), "down": pair("down", 58, 2, "vertical"),

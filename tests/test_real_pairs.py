@@ -41,8 +41,8 @@ def _motorcycle(right="im1.png"):
 # A change that saturates part of the view (a gain of 2 on a bright scene, an offset of −40 on a dark one)
 # deletes the texture there, which no cost can match; such changes are measured in the benchmark, not bounded
 # here (Teddy: gain 2 newly clips 29 % of the right view's pixels, Motorcycle: gain 2 29 %, offset −40 8 %).
-# The census cost keeps every other change within 1 point of dense bad-1 (the target for real pairs); the
-# default AD-census does not yet (up to +4.6 points on Teddy, docs/benchmarks.md).
+# The census cost keeps every other change within 1 point of dense bad-1 (the target for real pairs); so does
+# the default on Teddy, which sees the change and takes census (AD-census alone moved by up to +4.6 points).
 CLIPPED = 0.02
 
 
@@ -52,12 +52,12 @@ def _newly_clipped(image, changed) -> float:
     return float(np.mean(after & ~before))
 
 
-def _check(left, right, truth, mask, change, largest):
+def _check(left, right, truth, mask, change, largest, cost="census"):
     changed = change(right)
     clipped = _newly_clipped(right, changed)
     if clipped > CLIPPED:  # see above: reported in the test summary, measured in the benchmark
         pytest.skip(f"{change.name} saturates {100 * clipped:.0f} % of this right view's pixels")
-    params = MatchParameters(min_disparity=0, max_disparity=largest, cost="census")
+    params = MatchParameters(min_disparity=0, max_disparity=largest, cost=cost)
     base = bad1(match_pair(left, right, params).disparity, truth, mask)
     moved = bad1(match_pair(left, changed, params).disparity, truth, mask)
     assert abs(moved - base) <= 1.0, f"{change.name}: {base:.2f} → {moved:.2f}"
@@ -67,6 +67,32 @@ def _check(left, right, truth, mask, change, largest):
 @pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
 def test_another_cameras_grey_levels_barely_move_bad1_on_teddy(change):
     _check(*_teddy(), change, 59)
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
+def test_the_default_cost_holds_under_another_cameras_grey_levels_on_teddy(change):
+    _check(*_teddy(), change, 59, cost="auto")  # measured: within 0.7 points
+
+
+@pytest.mark.shared_data
+def test_auto_cost_tells_cameras_that_disagree_on_grey_levels():
+    """cost="auto": AD-census for the Middlebury v2 pairs (one camera, one exposure), census for the 2014 right
+    views under another exposure (im1E) and other lighting (im1L) and for every radiometric change of the
+    sweep (ici_cli.match.RADIOMETRY_TOLERANCE)."""
+    from ici_cli.match import concrete_cost
+
+    params = MatchParameters()
+    left, right, _, _ = _teddy()
+    assert concrete_cost(params, left, [right]).cost == "ad_census"
+    for change in BETWEEN_VIEWS:
+        assert concrete_cost(params, left, [change(right)]).cost == "census", change.name
+    for other in ("im1E.png", "im1L.png"):
+        folder = shared_dataset("middlebury_2014") / ("Motorcycle" if other == "im1E.png" else "Piano")
+        from ici_cli.io.images import read_image
+
+        assert concrete_cost(params, read_image(folder / "im0.png"), [read_image(folder / other)]).cost == "census"
+    assert concrete_cost(MatchParameters(cost="ad_census"), left, [right]).cost == "ad_census"  # asked: kept
 
 
 @pytest.mark.slow

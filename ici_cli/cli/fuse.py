@@ -62,10 +62,12 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
     if disparity.ndim != 2 or score.shape != disparity.shape:
         raise InputError(f"score.tif is {score.shape} but disparity.tif is {disparity.shape}", path=folder)
     checked = read_tiff(folder / "valid.tif") > 0 if (folder / "valid.tif").is_file() else None
+    manifest = read_manifest(folder) or {}
+    cost = str((manifest.get("results") or {}).get("cost") or "")
     if checked is not None and checked.shape != disparity.shape:
         raise InputError(f"valid.tif is {checked.shape} but disparity.tif is {disparity.shape}", path=folder)
     if epipolar == "vertical":
-        matched_vertical = ((read_manifest(folder) or {}).get("parameters") or {}).get("vertical")
+        matched_vertical = (manifest.get("parameters") or {}).get("vertical")
         if matched_vertical is None and not transposed_rectification:
             matched_vertical = True  # an unrectified (already aligned) vertical pair can only be matched so
         if matched_vertical is None:
@@ -79,7 +81,7 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
     if expected_shape is not None and disparity.shape != expected_shape:
         raise InputError(f"pair {name!r} is {disparity.shape[1]}x{disparity.shape[0]} in the reference orientation "
                          f"but the first pair is {expected_shape[1]}x{expected_shape[0]}", path=folder)
-    return PairMaps(name, disparity.astype(np.float64) * scale, score.astype(np.float64), epipolar, checked)
+    return PairMaps(name, disparity.astype(np.float64) * scale, score.astype(np.float64), epipolar, checked, cost)
 
 
 def _reference_image(folder: Path, given: str | None, shape: tuple[int, int]):
@@ -209,7 +211,8 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
         extra = {} if method != "evidence" else {
             "reference_image": str(used) if used else None,
             "median_cost": {p: round(v, 4) for p, v in fused.pair_costs.items()},
-            "degraded_pairs": list(fused.degraded)}
+            "degraded_pairs": list(fused.degraded), "costs_comparable": fused.costs_comparable,
+            "pair_costs": [f"{p.name} {p.cost or 'unknown'}" for p in pairs]}
         return {
             **extra,
             "method": method, "pairs": names,
@@ -228,6 +231,10 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
               + ", ".join(f"{p} {v} %" for p, v in res["taken_percent"].items())
               + f", averaged {res['averaged_percent']} %"])
     if summary["status"] != "skipped":
+        if res.get("costs_comparable") is False:
+            lines.append("the pairs were matched with different costs (" + ", ".join(res["pair_costs"])
+                         + "): their matching costs were not compared, only their disparity noise; match them with "
+                           "the same --cost to compare them")
         for pair in res.get("degraded_pairs", []):
             others = ", ".join(f"{p} {c:.2f}" for p, c in res["median_cost"].items() if p != pair)
             lines.append(f"pair {pair} looks degraded (median matching cost {res['median_cost'][pair]:.2f}; {others}, "

@@ -19,7 +19,8 @@ HELP = {
     "min_disparity": "Smallest disparity in px (x_right = x_left − d; negative allowed).",
     "max_disparity": "Largest disparity in px (inclusive).",
     "disparity_step": "Spacing of the disparity labels in px (e.g. 0.05 for light fields).",
-    "cost": "Matching cost: census or ad_census.",
+    "cost": "Matching cost: auto (ad_census where the views agree on grey levels, census, which only compares their "
+            "order, where exposure, gain or lighting differ), census or ad_census.",
     "census_window": "Census window width,height (odd; at most 64 neighbours).",
     "cost_window": "Box-average the costs over this odd window before SGM (1 = off).",
     "paths": "SGM path directions: 4, 8 or 16.",
@@ -84,6 +85,7 @@ def _write_result(out, result) -> dict:
         "disparity_range_px": [round(float(np.nanmin(result.disparity)), 3), round(float(np.nanmax(result.disparity)), 3)]
         if finite.any() else None,
         "strips": result.strips,
+        "cost": result.cost or None,
         "bit_depth": result.grey_levels.bits if result.grey_levels else None,
         "grey_levels": result.grey_levels.describe() if result.grey_levels else None,
         "match_timings_s": result.timings_s,
@@ -240,6 +242,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         lines = [f"matched into {outdir}: {results['size'][0]}×{results['size'][1]} px, "
                  f"{results['valid_percent']} % valid before filling, disparity "
                  + ("{} … {} px, ".format(*results["disparity_range_px"]) if results["disparity_range_px"] else "none, ")
+                 + (f"{results['cost']} cost, " if results.get("cost") else "")
                  + f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
 

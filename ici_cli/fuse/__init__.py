@@ -35,6 +35,7 @@ class PairMaps:
     score: np.ndarray  # (H, W) float 0..1, lower is better
     epipolar: str  # "horizontal" (baseline along x) or "vertical" (along y)
     checked: np.ndarray | None = None  # (H, W) bool: passed the matcher's checks (left-right, …); None = unknown
+    cost: str = ""  # the matching cost the score is of ("census", "ad_census"; "" = unknown)
 
     def __post_init__(self) -> None:
         if self.epipolar not in EPIPOLAR:
@@ -62,7 +63,8 @@ class FuseParameters:
     #   + fault_evidence·f + checks_weight·(share of failed checks around the pixel)
     pair_cost_weight: float = 4.0  # whole-pair evidence: blur, noise or aliasing in one view raise its median cost
     degraded_ratio: float = 1.5  # a pair whose median cost is this many times the best pair's is never averaged in
-    degraded_roughness: float = 4.0  # … nor one whose disparity noise (px²) is this many times the smoothest pair's
+    # … nor one whose disparity noise (px²) is this many times the smoothest pair's (sound pairs measured: 1.0–1.2)
+    degraded_roughness: float = 3.0
     texture_weight: float = 1.0  # a pair cannot match where the image has no gradient along its baseline
     texture_sigma: float = 3.0  # px; Gaussian window of the texture evidence
     fault_evidence: float = 20.0  # Meier et al.'s fault score f (typically 0.05 … 0.4), in units of the risk
@@ -99,6 +101,7 @@ class FusedMaps:
     #: per pair: its median matching cost and whether it was taken as degraded (evidence)
     pair_costs: dict[str, float] = field(default_factory=dict)
     degraded: tuple[str, ...] = ()
+    costs_comparable: bool = True  # False: the pairs were matched with different costs, their scores not compared
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -244,9 +247,13 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
     valid = np.isfinite(d)
     costs = {p.name: pair_cost(p) for p in pairs}
     best = min(costs.values())
+    # scores of different matching costs (census, AD-census) are not on one scale: then only the disparity
+    # noise says whether a pair is worse as a whole
+    comparable = len({p.cost for p in pairs if p.cost}) <= 1
+    cost_weight = params.pair_cost_weight if comparable else 0.0
     rough = {p.name: pair_roughness(p) + 1e-6 for p in pairs}  # + (0.001 px)²: a perfectly flat map is not 0
     smoothest = min(rough.values())
-    degraded = np.array([costs[p.name] > params.degraded_ratio * best
+    degraded = np.array([(comparable and costs[p.name] > params.degraded_ratio * best)
                          or rough[p.name] > params.degraded_roughness * smoothest for p in pairs])
     textures = ([texture_along(reference, p.epipolar, params.texture_sigma) for p in pairs]
                 if reference is not None and params.texture_weight > 0 else None)
@@ -259,7 +266,7 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
         # the fault score above the pair's own median: a pair whose score varies more everywhere (a sharper view,
         # more contrast) is not taken for a failing one; the lines where SGM failed stand out of it
         excess = np.maximum(faults[p.name] - float(np.median(faults[p.name])), 0.0)
-        risk = params.pair_cost_weight * np.log(costs[p.name] + 0.01) + params.fault_evidence * excess
+        risk = cost_weight * np.log(costs[p.name] + 0.01) + params.fault_evidence * excess
         if textures is not None:
             risk = risk - params.texture_weight * np.log(textures[k] + floor)
             maps[f"texture_{p.name}"] = (textures[k] / (sum(textures) + floor)).astype(np.float32)
@@ -304,6 +311,7 @@ def fuse_by_evidence(pairs: list[PairMaps], params: FuseParameters = FuseParamet
     fused = _finish(disparity, score, source, faults, confidence=(1.0 - score) * count / usable)
     fused.maps, fused.pair_costs = maps, costs
     fused.degraded = tuple(p.name for p, bad in zip(pairs, degraded) if bad)
+    fused.costs_comparable = comparable
     return fused
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,7 +29,7 @@ class MatchParameters:
     max_disparity: float = 63.0  # inclusive
     disparity_step: float = 1.0
     # defaults: one set tuned on Middlebury v2 for all scenes (docs/benchmarks.md)
-    cost: str = "ad_census"
+    cost: str = "auto"  # ad_census where the views agree on grey levels, census where they do not (concrete_cost)
     census_window: tuple[int, int] = (9, 7)
     cost_window: int = 1  # box-average the costs over this odd window before SGM (1 = off)
     paths: int = 8
@@ -91,6 +91,48 @@ class MatchResult:
     timings_s: dict = field(default_factory=dict)
     strips: int = 1
     grey_levels: GreyLevels | None = None  # how the inputs' values were put on the 8-bit scale
+    cost: str = ""  # the matching cost used (what cost="auto" chose)
+
+
+#: grey levels (8-bit scale): views whose grey-level quantiles differ by more than this do not share their
+#: radiometry (another exposure, gain, tone curve, vignetting or lighting). Same-camera pairs stay within 6
+#: (Middlebury v2: 1.0–5.8, Motorcycle im0/im1 6.0); another exposure or lighting gives 58–62, each change of the
+#: radiometric sweep 13 or more (docs/benchmarks.md).
+RADIOMETRY_TOLERANCE = 8.0
+
+
+def radiometric_difference(reference: np.ndarray, others: list[np.ndarray]) -> float:
+    """The largest difference, in grey levels of the 8-bit scale, between the 5 %, 10 % … 95 % quantiles of the
+    reference's grey levels and those of any other view: 0 for views with the same radiometry whatever the
+    scene's parallax (a shift hardly changes a histogram), large for another exposure, gain, tone curve,
+    vignetting or lighting."""
+    from ici_cli.match.costs import grey
+
+    quantiles = np.linspace(0.05, 0.95, 19)
+
+    def levels(image):
+        g = np.clip(np.round(grey(image)), 0, 255).astype(np.uint8)
+        cumulative = np.cumsum(np.bincount(g.ravel(), minlength=256)) / g.size
+        return np.interp(quantiles, cumulative, np.arange(256))
+
+    ref = levels(reference)
+    return max(float(np.max(np.abs(levels(o) - ref))) for o in others)
+
+
+def concrete_cost(params: "MatchParameters", reference: np.ndarray, others: list[np.ndarray]) -> "MatchParameters":
+    """``params`` with ``cost="auto"`` replaced by the cost these images need (images on the 8-bit scale).
+
+    AD-census adds the absolute difference of grey levels to census and is the more accurate where the views
+    agree on grey levels (Middlebury v2: Tsukuba 3.1 against 4.7 % bad-1); census compares only their order,
+    so it is unchanged by any monotone change between the views (Hirschmüller and Scharstein 2009 found it
+    the most robust cost under radiometric differences; here AD-census moved by up to 19 points of bad-1
+    under a change of one view, census by under 1 where nothing saturates). So: AD-census where the views'
+    :func:`radiometric_difference` is within RADIOMETRY_TOLERANCE, census otherwise.
+    """
+    if params.cost != "auto":
+        return params
+    same = radiometric_difference(reference, others) <= RADIOMETRY_TOLERANCE
+    return replace(params, cost="ad_census" if same else "census")
 
 
 #: the maps of a MatchResult, in its field order
@@ -146,6 +188,7 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     check_pair(reference, other, params)
     levels = grey_levels([reference, other], bits=params.bit_depth)
     reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
+    params = concrete_cost(params, reference, [other])
     start = time.perf_counter()
     result = BACKENDS[backend](reference, other, params, masks=masks)
     if masks is not None and masks.other is not None:
@@ -158,7 +201,7 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
         result.confidence = np.where(lands, np.float32(0), result.confidence)
     result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
-    result.grey_levels = levels
+    result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
     return _transposed_back(result) if transpose else result
 
 
@@ -196,13 +239,14 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
                          f"({reference.shape[1]} px)")
     levels = grey_levels([reference, *others], bits=params.bit_depth)
     reference, others = on_8bit_scale(reference, levels), [on_8bit_scale(o, levels) for o in others]
+    params = concrete_cost(params, reference, others)
     start = time.perf_counter()
     # a transposed stack is long along x (the triggers): cut its strips across x
     result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params,
                                strips_along="columns" if transpose else "rows")
     result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
-    result.grey_levels = levels
+    result.grey_levels, result.cost = levels, params.cost
     return _transposed_back(result) if transpose else result
 
 

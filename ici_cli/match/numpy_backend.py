@@ -278,7 +278,9 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
 @register_backend("numpy")
 def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters,
                 masks: Masks | None = None) -> MatchResult:
-    return match_views_numpy(reference, [other], [1.0], params, masks=masks)
+    from ici_cli.match import concrete_cost
+
+    return match_views_numpy(reference, [other], [1.0], concrete_cost(params, reference, [other]), masks=masks)
 
 
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
