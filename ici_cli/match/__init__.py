@@ -111,7 +111,10 @@ def radiometric_difference(reference: np.ndarray, others: list[np.ndarray]) -> f
     quantiles = np.linspace(0.05, 0.95, 19)
 
     def levels(image):
-        g = np.clip(np.round(grey(image)), 0, 255).astype(np.uint8)
+        # every k-th row and column, at most ~1 Mpx: the same quantiles to a fraction of a grey level, and a
+        # 20 000-trigger stack's nine views cost 0.04 s instead of 0.6
+        k = max(1, int(np.sqrt(image.shape[0] * image.shape[1] / 1e6)))
+        g = np.clip(np.round(grey(image[::k, ::k])), 0, 255).astype(np.uint8)
         cumulative = np.cumsum(np.bincount(g.ravel(), minlength=256)) / g.size
         return np.interp(quantiles, cumulative, np.arange(256))
 
