@@ -1,5 +1,6 @@
 """Line-scan rigs other than the sample's, rendered by the simulator and taken through the whole chain: a camera
-mounted turned by 180° over the belt with its rows listed bottom to top, and unevenly spaced sensor rows. The
+mounted turned by 180° over the belt with its rows listed bottom to top, unevenly spaced sensor rows, and a camera
+looking at the belt through a fold mirror. The
 chain's targets (steps within 10 µm RMS above the stage plane, coins within 1 % of their thickness against the
 stage beside them) against the simulator's ground truth, once with the rig's true calibration (what rectify,
 match and export do with the mounting) and once with the calibration estimated from the rig's own board images
@@ -17,6 +18,9 @@ from test_ici_chain import _measure, run
 RIGS = {
     "turned 180°, rows bottom to top": ["--mounting", "rotated-180", "--row-order", "descending"],
     "uneven rows": ["--sensor-rows", "112,180,300,390,512,560,700,850,912"],
+    # a fold mirror: every image mirrored; the chain measures the mirror image of the part (its ground truth in
+    # objects.json is in that frame: across axis a → −a), heights unchanged
+    "through a fold mirror": ["--mounting", "mirrored"],
 }
 
 
@@ -49,7 +53,7 @@ def _chain(work, folder, calibration, tag):
 
 @pytest.mark.slow
 def test_the_chain_handles_the_rig_with_its_true_calibration(rig):
-    # measured: 3.4 µm (turned 180°), 6.4 µm (uneven rows); coins within 0.5 %
+    # measured: 3.4 µm (turned 180°), 6.4 µm (uneven rows), 4.2 µm (fold mirror); coins within 0.5 %
     name, work, folder = rig
     steps_rms, coins = _chain(work, folder, folder / "calibration.json", "true")
     assert steps_rms <= 10.0, name
@@ -68,3 +72,24 @@ def test_the_chain_handles_the_rig_with_its_own_calibration(rig, request):
     steps_rms, coins = _chain(work, folder, work / "estimated.json", "own")
     assert all(abs(error) <= 0.01 for error in coins.values()), (name, coins)
     assert steps_rms <= 10.0, name
+
+
+def test_the_mirrored_rig_is_the_mirror_image_of_the_upright_one():
+    """The true calibration the simulator writes for a rig behind a fold mirror: a point X seen by the upright
+    camera at column u is, mirrored (x → −x), seen by the mirrored camera at W − 1 − u, in the same row;
+    the transport and the stage normal are mirrored, so every height is the same."""
+    from ici_cli.cameras import project
+    from ici_cli.simulate.ici import IciParameters, line_scan_camera, mirrored_camera
+
+    upright = line_scan_camera(IciParameters(lens_distortion=(-0.2, 0.1, 0.001, -0.002, 0.0)))
+    mirror = mirrored_camera(upright)
+    rng = np.random.default_rng(0)
+    points = np.column_stack([rng.uniform(-40, 40, 50), rng.uniform(-30, 30, 50), rng.uniform(200, 300, 50)])
+    flip = np.array([-1.0, 1.0, 1.0])
+    seen, mirrored = project(upright.camera, points), project(mirror.camera, points * flip)
+    width = upright.camera.image_size[0]
+    assert np.allclose(mirrored[:, 0], width - 1 - seen[:, 0], atol=1e-9)
+    assert np.allclose(mirrored[:, 1], seen[:, 1], atol=1e-9)
+    height = lambda cam, X: cam.stage_plane.distance_mm - X @ cam.stage_plane.normal  # noqa: E731
+    assert np.allclose(height(upright, points), height(mirror, points * flip))
+    assert mirror.column_offset + mirror.width == width - upright.column_offset

@@ -32,7 +32,8 @@ HELP = {
     "t3": "Transport direction's depth component before normalising (stage not parallel to the sensor).",
     "transport_sign": "1: the belt carries objects towards +v (down the image); -1: towards -v.",
     "stage_roll_deg": "Stage rolled about the transport direction, degrees.",
-    "mounting": "upright, or rotated-180 (the camera turned by 180° about its optical axis over the belt).",
+    "mounting": "upright, rotated-180 (the camera turned by 180° about its optical axis over the belt) or mirrored "
+                "(it looks through a fold mirror, or reads its columns reversed: every image mirrored left-right).",
     "row_order": "The capture's views in sensor-row order: ascending or descending.",
     "sensor_rows": "The read-out sensor rows, px, comma-separated, any spacing (replaces --rows/--row-spacing-px).",
     "lens_distortion": "The lens's k1,k2,p1,p2,k3 (replaces the default lens and --distortion; e.g. a "

@@ -103,23 +103,37 @@ RADIOMETRY_TOLERANCE = 8.0
 
 def radiometric_difference(reference: np.ndarray, others: list[np.ndarray]) -> float:
     """The largest difference, in grey levels of the 8-bit scale, between the 5 %, 10 % … 95 % quantiles of the
-    reference's grey levels and those of any other view: 0 for views with the same radiometry whatever the
-    scene's parallax (a shift hardly changes a histogram), large for another exposure, gain, tone curve,
-    vignetting or lighting."""
+    reference's grey levels and those of any other view, over the pixels where both have data (not 0): 0 for
+    views with the same radiometry whatever the scene's parallax (a shift hardly changes a histogram), large for
+    another exposure, gain, tone curve, vignetting or lighting.
+
+    0 is "no data" in a rectified stack — a view's triggers before the capture began, up to 30 % of a short
+    capture's outer views, where the reference sees other parts of the scene — and clipped black elsewhere:
+    neither says anything about the radiometry.
+    """
     from ici_cli.match.costs import grey
 
     quantiles = np.linspace(0.05, 0.95, 19)
+    # every k-th row and column, at most ~1 Mpx: the same quantiles to a fraction of a grey level, and a
+    # 20 000-trigger stack's nine views cost 0.1 s instead of 0.6
+    k = max(1, int(np.sqrt(reference.shape[0] * reference.shape[1] / 1e6)))
 
-    def levels(image):
-        # every k-th row and column, at most ~1 Mpx: the same quantiles to a fraction of a grey level, and a
-        # 20 000-trigger stack's nine views cost 0.04 s instead of 0.6
-        k = max(1, int(np.sqrt(image.shape[0] * image.shape[1] / 1e6)))
-        g = np.clip(np.round(grey(image[::k, ::k])), 0, 255).astype(np.uint8)
-        cumulative = np.cumsum(np.bincount(g.ravel(), minlength=256)) / g.size
+    def sampled(image):
+        return np.clip(np.round(grey(image[::k, ::k])), 0, 255).astype(np.uint8)
+
+    def levels(values):
+        cumulative = np.cumsum(np.bincount(values, minlength=256)) / values.size
         return np.interp(quantiles, cumulative, np.arange(256))
 
-    ref = levels(reference)
-    return max(float(np.max(np.abs(levels(o) - ref))) for o in others)
+    ref = sampled(reference)
+    largest = 0.0
+    for other in others:
+        g = sampled(other)
+        both = (ref > 0) & (g > 0)
+        if both.sum() < 100:
+            continue
+        largest = max(largest, float(np.max(np.abs(levels(g[both]) - levels(ref[both])))))
+    return largest
 
 
 def concrete_cost(params: "MatchParameters", reference: np.ndarray, others: list[np.ndarray]) -> "MatchParameters":

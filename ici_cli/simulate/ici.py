@@ -39,7 +39,9 @@ class IciParameters:
     skew_deg: float = 2.0  # transport direction turned across the belt
     t3: float = 0.02  # transport direction's z component before normalising (stage not parallel)
     transport_sign: int = 1  # +1: the belt carries objects towards +v in the image; −1: towards −v
-    mounting: str = "upright"  # "rotated-180": the camera turned by 180° about its optical axis over the belt
+    # "rotated-180": the camera turned by 180° about its optical axis over the belt; "mirrored": it looks at the
+    # belt through a fold mirror (or reads its columns reversed), so every image it takes is mirrored left-right
+    mounting: str = "upright"
     row_order: str = "ascending"  # the capture's views in sensor-row order, or "descending"
     sensor_rows: tuple[float, ...] = ()  # the read-out rows, px, any spacing (replaces rows / row_spacing_px)
     stage_roll_deg: float = 0.5
@@ -58,6 +60,22 @@ class IciParameters:
 
 
 SENSOR = (1280, 1024)
+MOUNTINGS = ("upright", "rotated-180", "mirrored")
+
+
+def mirrored_camera(cam: MultiLineScanCamera) -> MultiLineScanCamera:
+    """The rig as its mirrored images show it: the mirror image x → −x of the camera frame (a right-handed
+    camera that sees the mirror world). Column u of the sensor becomes W − 1 − u, so cx → W − 1 − cx and the
+    read-out window starts at W − offset − width; the tangential term p2 changes sign (p1 does not); the
+    transport and the stage normal lose the sign of their x."""
+    K = cam.camera.K.copy()
+    K[0, 2] = cam.camera.image_size[0] - 1 - K[0, 2]
+    k1, k2, p1, p2, k3 = (list(cam.camera.distortion) + [0.0] * 5)[:5]
+    flip = np.array([-1.0, 1.0, 1.0])
+    plane = Plane(cam.stage_plane.normal * flip, cam.stage_plane.distance_mm)
+    return MultiLineScanCamera(PinholeCamera(K, np.array([k1, k2, p1, -p2, k3]), cam.camera.image_size),
+                               cam.sensor_rows, cam.transport_direction * flip, cam.step_mm,
+                               cam.camera.image_size[0] - cam.column_offset - cam.width, cam.width, plane)
 
 
 def line_scan_camera(p: IciParameters) -> MultiLineScanCamera:
@@ -85,8 +103,8 @@ def line_scan_camera(p: IciParameters) -> MultiLineScanCamera:
     skew = np.radians(p.skew_deg)
     if p.transport_sign not in (1, -1):
         raise ValueError(f"transport sign must be 1 or -1, got {p.transport_sign}")
-    if p.mounting not in ("upright", "rotated-180"):
-        raise ValueError(f"mounting must be upright or rotated-180, got {p.mounting!r}")
+    if p.mounting not in MOUNTINGS:
+        raise ValueError(f"mounting must be one of {', '.join(MOUNTINGS)}, got {p.mounting!r}")
     # turned by 180° about the optical axis, the camera sees the belt's directions with x and y negated
     turn = np.array([-1.0, -1.0, 1.0]) if p.mounting == "rotated-180" else np.ones(3)
     t = np.array([np.sin(skew), p.transport_sign * np.cos(skew), p.t3]) * turn
@@ -259,7 +277,35 @@ def simulate_ici(p: IciParameters) -> Sample:
         "objects": objects,
         "n_triggers": n_triggers,
     }
+    if p.mounting == "mirrored":
+        _mirror(sample, p)
     sample.summary = {"views": cam.n_views, "triggers": n_triggers, "width": cam.width,
                       "skew_deg": p.skew_deg, "step_heights_mm": list(p.step_heights_mm),
                       "coin_thickness_mm": {c["name"]: c["thickness_mm"] for c in objects["coins"]}}
     return sample
+
+
+def _mirror(sample: Sample, p: IciParameters) -> None:
+    """Turn the sample of an upright rig into what a mirrored one records: every image reversed left-right, the
+    true calibration the mirrored rig's (:func:`mirrored_camera`), and the ground truth in the stage frame that
+    calibration gives, whose across axis a runs the other way (a → −a)."""
+    for name, capture in sample.captures.items():
+        cam = sample.calibration.line_scan_cameras["ici"]
+        sample.captures[name] = LineScanCapture(np.ascontiguousarray(capture.images[..., ::-1]), capture.sensor_rows,
+                                                cam.camera.image_size[0] - capture.column_offset - capture.images.shape[2])
+    for name, image in sample.images.items():
+        sample.images[name] = np.ascontiguousarray(image[:, ::-1])
+    mirrored = mirrored_camera(sample.calibration.line_scan_cameras["ici"])
+    sample.calibration = Calibration({}, {}, {"ici": mirrored}, dict(sample.calibration.info, mounting="mirrored"))
+    truth = sample.documents["ground_truth/objects.json"]
+    for step in truth["objects"]["steps"]:
+        a0, a1 = step["a_range_mm"]
+        step["a_range_mm"] = [-a1, -a0]
+    for coin in truth["objects"]["coins"]:
+        coin["centre_ab_mm"] = [-coin["centre_ab_mm"][0], coin["centre_ab_mm"][1]]
+    basis, origin = stage_frame(mirrored)
+    truth["stage_frame"] = {"basis_rows_across_along_up": basis.tolist(), "origin_mm": origin.tolist()}
+    grid = truth["height_map_grid"]
+    heights = sample.maps["ground_truth/height_map.tif"]
+    grid["a0_mm"] = -(grid["a0_mm"] + (heights.shape[1] - 1) * grid["spacing_mm"])
+    sample.maps["ground_truth/height_map.tif"] = np.ascontiguousarray(heights[:, ::-1])
