@@ -93,3 +93,17 @@ def test_the_mirrored_rig_is_the_mirror_image_of_the_upright_one():
     height = lambda cam, X: cam.stage_plane.distance_mm - X @ cam.stage_plane.normal  # noqa: E731
     assert np.allclose(height(upright, points), height(mirror, points * flip))
     assert mirror.column_offset + mirror.width == width - upright.column_offset
+
+
+@pytest.mark.slow
+def test_a_narrow_field_lens_with_strong_k2_through_the_chain(tmp_path):
+    """f = 4000 px with k1 −0.25, k2 0.4 (the narrow-field rig of the issue on real line-scan rigs): 5 mm of height
+    per px of disparity, twice the sample's, so every bias of the sub-pixel chain counts double. With the rig's
+    true calibration: steps within 10 µm RMS, coins within 1 % (measured 7.7 µm, 0.67 %; a bilinear rectification
+    gave 13.9 µm). Its own calibration is not tried: the simulator's stage board (80 × 56 mm) does not fit this
+    lens's 80 × 64 mm field whole at every transport position."""
+    folder = tmp_path / "capture"
+    run("simulate", "ici", folder, "--focal-px", 4000, "--lens-distortion=-0.25,0.4,0,0,0", "--width", 1100)
+    steps_rms, coins = _chain(tmp_path, folder, folder / "calibration.json", "true")
+    assert steps_rms <= 10.0
+    assert all(abs(error) <= 0.01 for error in coins.values()), coins

@@ -10,7 +10,7 @@ stage plane, so that the stage is at disparity 0 in every view and the remaining
 views is proportional to the height above the stage.
 
 Rectified view i, trigger k, column j shows capture view i at trigger k + offset_i(j), sub-pixel
-column c_i(j); one bilinear remap per view does both steps.
+column c_i(j); one Lanczos remap per view does both steps.
 """
 
 from __future__ import annotations
@@ -145,22 +145,33 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
 
 
 def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> np.ndarray:
-    """Rectify a capture (L, T, W) into (L, T, W') with one bilinear remap per view.
+    """Rectify a capture (L, T, W) into (L, T, W') with one Lanczos (8×8 taps) remap per view.
+
+    Every view is shifted by a fraction of a trigger that differs per view and column, and the heights come
+    from sub-pixel disparities between the views: an interpolation kernel whose phase depends on the
+    fraction moves them. Bilinear and OpenCV's bicubic remaps do (a narrow-field rig, 5 mm of height per
+    disparity: steps −14 and +25 µm RMS with the true calibration), Lanczos far less (7.7 µm; on the sample
+    and the sweep's rigs 1–5 µm either way), for 0.5 s more at 20 000 triggers.
 
     Samples outside the capture (at the start and end of the trigger range, where a view's offset
-    reaches beyond the recording) are 0.
+    reaches beyond the recording) are 0. Lanczos rings at sharp edges; the result is clipped to the capture's
+    range of values, since a value beyond it is no grey level the camera recorded (and a 12-bit capture would
+    read as a deeper one).
     """
     import cv2
 
     views, triggers, _ = images.shape
+    low, high = images.min(), images.max()
     width = rectification.u_virtual.size
     out = np.empty((views, triggers, width), images.dtype)
     k = np.arange(triggers, dtype=np.float32)[:, None]
     for i in range(views):
         map_x = np.broadcast_to(rectification.columns[i].astype(np.float32)[None, :], (triggers, width))
         map_y = (k + rectification.offsets[i].astype(np.float32)[None, :]).astype(np.float32)
-        out[i] = cv2.remap(np.ascontiguousarray(images[i]), np.ascontiguousarray(map_x), map_y, cv2.INTER_LINEAR,
+        out[i] = cv2.remap(np.ascontiguousarray(images[i]), np.ascontiguousarray(map_x), map_y, cv2.INTER_LANCZOS4,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = out[i] != 0  # 0 marks "outside the capture", which the clip must not lift
+        np.clip(out[i], low, high, out=out[i], where=inside)
     return out
 
 
