@@ -181,9 +181,9 @@ def _transport_error_deg(tmp_path_factory, skew, t3):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the target is 0.01°; over the benchmark's sweep we measure 0.003–0.04° "
-                                        "(random error of the board-on-stage poses at 1 grey level of noise), "
-                                        "see docs/benchmarks.md")
+@pytest.mark.xfail(strict=False, reason="the target is 0.01°; over 3 skews × 3 seeds we measure 0.004–0.019° "
+                                        "(0.001–0.012° with the true intrinsics: the estimated intrinsics carry most "
+                                        "of it), see docs/benchmarks.md")
 @pytest.mark.parametrize("skew, t3", SWEEP)
 def test_simulated_transport_direction_target(tmp_path_factory, skew, t3):
     assert _transport_error_deg(tmp_path_factory, skew, t3) < 0.01  # the target

@@ -61,14 +61,10 @@ def test_the_chain_handles_the_rig_with_its_true_calibration(rig):
 
 
 @pytest.mark.slow
-def test_the_chain_handles_the_rig_with_its_own_calibration(rig, request):
+def test_the_chain_handles_the_rig_with_its_own_calibration(rig):
+    # measured 5.1 µm RMS turned 180° (10.4 µm with cornerSubPix's corners, 0.07 px RMS from the truth, before the
+    # sector-based fit), 3.4 µm through a fold mirror; coins within 0.3 %
     name, work, folder = rig
-    if name.startswith("turned"):
-        # measured 10.4 µm RMS (coins within 0.5 %): the intrinsics and the board's plane estimated from the
-        # default 12 + 5 board images carry about +8 µm here, as other seeds do on the upright rig (3.7-8.5 µm)
-        request.applymarker(pytest.mark.xfail(reason="calibration noise of the default board images: 10.4 µm "
-                                                     "RMS against 10 (3.4 µm with the true calibration)",
-                                              strict=False))
     steps_rms, coins = _chain(work, folder, work / "estimated.json", "own")
     assert all(abs(error) <= 0.01 for error in coins.values()), (name, coins)
     assert steps_rms <= 10.0, name

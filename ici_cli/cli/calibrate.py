@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 from pathlib import Path
@@ -266,6 +267,14 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
         raise InputError("every position has the same trigger count: the transport cannot be measured",
                          path=positions_file)
     board_model = make_board(board, inner_corners, square_mm, squares, marker_mm, dictionary, legacy)
+    from ici_cli.calibrate.boards import Chessboard
+
+    if isinstance(board_model, Chessboard):
+        # the transport's depth component rests on sub-tenth-pixel corners: the sector-based fit (0.013 px RMS
+        # against cornerSubPix's 0.072 on the sample's boards) took the transport RMS from 0.071 to 0.010 px;
+        # the rig calibrations keep cornerSubPix (with it the orthogonal rig's baselines are within 0.06 %,
+        # with the sector-based fit one is 0.15 % off)
+        board_model = dataclasses.replace(board_model, corner_fit="sector")
     intrinsics_files = expand_inputs(intrinsics_glob)
     views, missed = detect_all(board_model, intrinsics_files, "intrinsics")
     if not views:
