@@ -52,14 +52,15 @@ def _alone(pairs, reference):
     return {name: fuse(pairs, FuseParameters(**kw), reference=reference).disparity for name, kw in ALONE.items()}
 
 
-def _light_field():
-    """(truth, reference, pair(name, view, baseline, epipolar, perturb=None) -> PairMaps)."""
+def light_field_pairs(folder=None):
+    """HCI antinous (``folder``, default ../shared/data's): (truth, reference Cam040, pair(name, view, baseline,
+    epipolar, perturb=None) -> PairMaps), the pair matched with light-field labels per view step."""
     from ici_cli.fuse import PairMaps
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_pfm
     from ici_cli.match import MatchParameters, match_views
 
-    folder = os.path.join(DATA, "hci_4d_lf", "antinous")
+    folder = str(folder or os.path.join(DATA, "hci_4d_lf", "antinous"))
     truth = read_pfm(os.path.join(folder, "gt_disp_lowres.pfm"))
     view = lambda i: read_image(os.path.join(folder, f"input_Cam{i:03d}.png"))  # noqa: E731
     params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8, p2=120)
@@ -83,7 +84,7 @@ def _badpix(truth, threshold=0.07, border=15):
 
 
 def light_field() -> str:
-    truth, reference, pair = _light_field()
+    truth, reference, pair = light_field_pairs()
     bad = _badpix(truth)
 
     def scores(d):
@@ -139,7 +140,7 @@ def whole_pair() -> str:
                      f"{bad(fused['evidence']) / better:.3f}"])
 
     if os.path.isdir(os.path.join(DATA, "hci_4d_lf")):
-        truth, reference, pair = _light_field()
+        truth, reference, pair = light_field_pairs()
         bad = _badpix(truth)
         right, down = pair("right", 42, 2, "horizontal"), pair("down", 58, 2, "vertical")
         for p in ONE_CAMERA_WORSE:
@@ -175,28 +176,37 @@ def whole_pair() -> str:
             + f"\n\n- worst evidence / better pair over the perturbed cases: {worst:.3f} (goal ≤ 1.02)")
 
 
-def orthogonal() -> str:
-    import cv2
-
+def orthogonal_pairs():
+    """The simulated orthogonal rig's (reference image, [horizontal, vertical] PairMaps, true disparity), matched
+    as `make demo` does."""
     from ici_cli.fuse import PairMaps
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
     from ici_cli.match import MatchParameters, match_pair
 
     folder = os.path.join(REPO, "sample_data", "orthogonal")
-    gt = os.path.join(folder, "ground_truth")
-    mask = lambda n: read_image(os.path.join(gt, n), grayscale=True) > 0  # noqa: E731
-    truth = read_map(os.path.join(gt, "disparity_horizontal.tif"))
-    both = mask("nonocc_horizontal.png") & mask("nonocc_vertical.png")
-    structures = mask("horizontal_structures.png") | mask("vertical_structures.png")
-    horizontal, vertical = mask("horizontal_structures.png") & both, mask("vertical_structures.png") & both
-    far = both & (cv2.dilate(structures.astype(np.uint8), np.ones((51, 51), np.uint8)) == 0)
     reference = read_image(os.path.join(folder, "reference.png"))
     params = MatchParameters(min_disparity=8, max_disparity=43)  # as in scripts/demo.sh
     h = match_pair(reference, read_image(os.path.join(folder, "right.png")), params)
     v = match_pair(reference, read_image(os.path.join(folder, "bottom.png")), params, transpose=True)
     pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid, h.cost),
              PairMaps("vertical", v.disparity, v.score, "vertical", v.valid, v.cost)]
+    return reference, pairs, read_map(os.path.join(folder, "ground_truth", "disparity_horizontal.tif"))
+
+
+def orthogonal() -> str:
+    import cv2
+
+    from ici_cli.io.images import read_image
+
+    gt = os.path.join(REPO, "sample_data", "orthogonal", "ground_truth")
+    mask = lambda n: read_image(os.path.join(gt, n), grayscale=True) > 0  # noqa: E731
+    both = mask("nonocc_horizontal.png") & mask("nonocc_vertical.png")
+    structures = mask("horizontal_structures.png") | mask("vertical_structures.png")
+    horizontal, vertical = mask("horizontal_structures.png") & both, mask("vertical_structures.png") & both
+    far = both & (cv2.dilate(structures.astype(np.uint8), np.ones((51, 51), np.uint8)) == 0)
+    reference, pairs, truth = orthogonal_pairs()
+    h, v = pairs
     fused, seconds = _fused(pairs, reference)
 
     def cells(d, where):

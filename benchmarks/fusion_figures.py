@@ -13,7 +13,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from benchmarks.bench_fuse import DATA, REPO, _light_field  # noqa: E402
+from benchmarks.bench_fuse import DATA, REPO, light_field_pairs, orthogonal_pairs  # noqa: E402
 
 IMAGES = os.path.join(REPO, "docs", "images")
 
@@ -69,26 +69,14 @@ def _figure(path: str, reference, pairs, truth, error_scale: float) -> None:
 
 
 def orthogonal() -> None:
-    from ici_cli.fuse import PairMaps
-    from ici_cli.io.images import read_image
-    from ici_cli.io.maps import read_map
-    from ici_cli.match import MatchParameters, match_pair
-
-    folder = os.path.join(REPO, "sample_data", "orthogonal")
-    reference = read_image(os.path.join(folder, "reference.png"))
-    params = MatchParameters(min_disparity=8, max_disparity=43)  # as in scripts/demo.sh
-    h = match_pair(reference, read_image(os.path.join(folder, "right.png")), params)
-    v = match_pair(reference, read_image(os.path.join(folder, "bottom.png")), params, transpose=True)
-    pairs = [PairMaps("horizontal", h.disparity, h.score, "horizontal", h.valid, h.cost),
-             PairMaps("vertical", v.disparity, v.score, "vertical", v.valid, v.cost)]
-    truth = read_map(os.path.join(folder, "ground_truth", "disparity_horizontal.tif"))
+    reference, pairs, truth = orthogonal_pairs()
     _figure(os.path.join(IMAGES, "fusion_orthogonal.jpg"), reference, pairs, truth, error_scale=3.0)
 
 
 def light_field_blurred() -> None:
     from ici_cli.simulate.radiometry import defocus
 
-    truth, reference, pair = _light_field()
+    truth, reference, pair = light_field_pairs()
     pairs = [pair("right", 42, 2, "horizontal"), pair("down", 58, 2, "vertical", lambda im: defocus(im, 2.0))]
     _figure(os.path.join(IMAGES, "fusion_antinous_down_blurred.jpg"), reference, pairs, truth, error_scale=0.3)
 

@@ -101,22 +101,16 @@ def test_four_pairs_with_one_failing_everywhere():
 @pytest.fixture(scope="module")
 def antinous():
     """Step-2 pairs of the centre view Cam040 (right Cam042, down Cam058, left Cam038, up Cam022) matched with
-    light-field labels, per view step (PROVENANCE.md: I_{row,col}(y − d·(row−4), x − d·(col−4)) = I_040)."""
-    from ici_cli.io.images import read_image
-    from ici_cli.io.maps import read_pfm
-    from ici_cli.match import MatchParameters, match_views
+    light-field labels, per view step (benchmarks/bench_fuse.py, as the benchmark matches them)."""
+    import sys
 
-    folder = shared_dataset("hci_4d_lf") / "antinous"
-    view = lambda i: read_image(folder / f"input_Cam{i:03d}.png")  # noqa: E731
-    params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8, p2=120)
-    reference = view(40)
+    from conftest import REPO
 
-    def pair(name, index, baseline, epipolar, degrade=None):
-        other = view(index) if degrade is None else degrade(view(index))
-        r = match_views(reference, [other], [baseline], params, transpose=epipolar == "vertical")
-        return PairMaps(name, r.disparity, r.score, epipolar, r.valid, r.cost)
+    sys.path.insert(0, str(REPO))
+    from benchmarks.bench_fuse import light_field_pairs
 
-    return {"truth": read_pfm(folder / "gt_disp_lowres.pfm"), "reference": reference, "pair": pair,
+    truth, reference, pair = light_field_pairs(shared_dataset("hci_4d_lf") / "antinous")
+    return {"truth": truth, "reference": reference, "pair": pair,
             "right": pair("right", 42, 2, "horizontal"), "down": pair("down", 58, 2, "vertical"),
             "left": pair("left", 38, -2, "horizontal"), "up": pair("up", 22, -2, "vertical")}
 
