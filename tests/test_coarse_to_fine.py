@@ -158,6 +158,16 @@ def test_strips_do_not_step_at_their_seams(sample_stack):
     assert np.percentile(difference_um, 99) <= 5.0
 
 
+def test_strips_matched_by_two_processes_equal_one_process_bit_for_bit(sample_stack):
+    """One long capture across workers: the sample in strips of 400 triggers (tasks), matched by one process
+    and by two, gives the same maps bit for bit (the strips do not depend on the number of workers)."""
+    one, _ = _sample_match(sample_stack, strip_length=400, workers=1)
+    two, _ = _sample_match(sample_stack, strip_length=400, workers=2)
+    assert one.strips == two.strips >= 3
+    for name in ("disparity", "valid", "score", "confidence"):
+        assert np.array_equal(getattr(one, name), getattr(two, name), equal_nan=True), name
+
+
 @pytest.mark.slow
 def test_the_label_step_does_not_change_the_heights(sample_stack):
     """10 µm and 25 µm labels: the coarse grid is the same, so are the heights (to 0.5 µm in the median)."""

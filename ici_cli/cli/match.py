@@ -41,6 +41,10 @@ HELP = {
     "denoise_radius": "Window radius of the weighted median, px.",
     "max_memory": "Memory budget in bytes for the volumes; larger images run in overlapping strips.",
     "strip_overlap": "Rows of context above and below each strip.",
+    "strip_length": "No strip longer than this many rows (triggers of a line-scan stack; 0 = as the memory budget "
+                    "allows): the strips are the tasks several processes match at once; the result does not depend "
+                    "on how many.",
+    "workers": "Processes that match the strips (0 = one per core; 1 inside an `ici run` worker).",
     "occlusion": "Multi-view: 'sides' uses one side's views where the other side is occluded; 'none'.",
     "occlusion_margin": "Multi-view: cost units a side must beat the mean of all views by.",
     "subpixel_census": "Sub-pixel labels: census of the resampled image (exact); --no-subpixel-census takes the "

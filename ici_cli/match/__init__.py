@@ -66,6 +66,10 @@ class MatchParameters:
     baseline_weight: float = 1.0  # multi-view: weight each view's cost by |baseline|**this (0 = plain mean)
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip
+    # no strip longer than this many rows (triggers of a transposed line-scan stack; 0 = as the memory allows):
+    # the strips are tasks that several processes match at once, and they do not depend on how many there are
+    strip_length: int = 5000
+    workers: int = 0  # processes that match the strips (0 = one per core, 1 inside a pinned worker)
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
     block_size: int = 5  # opencv backend
     # significant bits of the stored grey values (8..16), 0 = from the images (ici_cli.levels): every

@@ -215,6 +215,8 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters, 
     ``extra_per_px``: bytes per pixel needed besides the volumes (the continuous refinement's images)."""
     per_row = width * (n_labels * BYTES_PER_CELL + 64 + extra_per_px)  # volumes + census bits and maps
     rows = int(params.max_memory // per_row)
+    if params.strip_length > 0:  # strips as tasks: none longer than this, whatever the budget allows
+        rows = min(rows, params.strip_length + 2 * params.strip_overlap)
     if rows >= height:
         return [(0, height, 0, height)]
     overlap = params.strip_overlap
@@ -283,6 +285,75 @@ def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameter
     return match_views_numpy(reference, [other], [1.0], concrete_cost(params, reference, [other]), masks=masks)
 
 
+def strip_workers(params: MatchParameters, n_strips: int) -> int:
+    """Processes to match ``n_strips`` strips in: ``params.workers``, or with 0 the machine's cores (1 inside a
+    worker already pinned to one core, ICI_THREADS=1); never more than there are strips."""
+    import os
+
+    workers = params.workers
+    if workers == 0:
+        workers = 1 if os.environ.get("ICI_THREADS") == "1" else (os.cpu_count() or 1)
+    return max(1, min(workers, n_strips))
+
+
+def _single_threaded() -> None:
+    """A strip worker process: one thread for NumPy's and OpenCV's kernels, as the pool's workers of `ici run`."""
+    import os
+
+    os.environ["ICI_THREADS"] = "1"
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # pragma: no cover - OpenCV is a dependency
+        pass
+
+
+def _cut_job(job):
+    """A strip's task: its part of every image (so a worker process receives only that) and the rest as is."""
+    reference, others, baselines, params, search, axis, start, stop, keep_start, keep_stop, pair, fine, continuous, \
+        masks = job
+
+    def cut(image):
+        return None if image is None else np.ascontiguousarray(image[:, start:stop] if axis else image[start:stop])
+
+    masks_part = None if masks is None else Masks(cut(masks.reference), cut(masks.other))
+    return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
+            keep_stop - start, pair, fine, continuous, masks_part)
+
+
+def _match_strip(task) -> tuple[MatchResult, dict]:
+    """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s)."""
+    reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
+        masks_part = task
+    from ici_cli.match.coarse_to_fine import refined_disparity
+
+    timings: dict = {}
+    t = time.perf_counter()
+    if pair:
+        costs = cost_volume(reference_part, others_part[0], params)
+        if masks_part is not None:
+            mask_costs(costs, params.labels, masks_part, COST_MAX)
+    else:
+        costs = multi_view_volume(reference_part, others_part, baselines, search, whole_shifts=fine)
+    timings["cost"] = time.perf_counter() - t
+    result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
+                                     baselines=tuple(baselines), masks=masks_part)
+    del costs
+    if fine or continuous:
+        t = time.perf_counter()
+        result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
+                                             result.valid, params, from_coarse=fine)
+        if masks_part is not None and masks_part.reference is not None:
+            result.disparity[~masks_part.reference] = np.nan
+        timings["refine_continuous"] = time.perf_counter() - t
+
+    def keep(image):
+        return image[:, keep_start:keep_stop] if axis else image[keep_start:keep_stop]
+
+    return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
+
+
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
                       params: MatchParameters, *, strips_along: str = "rows", masks: Masks | None = None) -> MatchResult:
     """Match the reference against one or more views with baselines relative to the pair's unit.
@@ -293,7 +364,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
     columns, and strips of its rows would be all overlap.
     """
-    from ici_cli.match.coarse_to_fine import coarse_parameters, refined_disparity, uses_coarse_to_fine
+    from ici_cli.match.coarse_to_fine import coarse_parameters, uses_coarse_to_fine
 
     axis = 1 if strips_along == "columns" else 0
     height, width = reference.shape[:2]
@@ -315,36 +386,28 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
     timings: dict = {}
+    jobs = [(reference, others, baselines, params, search, axis, start, stop, keep_start, keep_stop, pair, fine,
+             continuous, masks) for start, stop, keep_start, keep_stop in strips]
+    workers = strip_workers(params, len(strips))
+    if workers > 1:
+        # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×
+        # from a second thread but nearly 2× from a second process; the strips are the same for any number of
+        # workers, so is the result (tested bit for bit)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        cut_jobs = [_cut_job(job) for job in jobs]
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_single_threaded) as pool:
+            done = list(progress.steps(pool.map(_match_strip, cut_jobs), what="matching strips", unit="strip",
+                                       total=len(cut_jobs)))
+    else:
+        done = [_match_strip(_cut_job(job)) for job in jobs]
     parts = []
-
-    def cut(image, start, stop):
-        return image[:, start:stop] if axis else image[start:stop]
-
-    for start, stop, keep_start, keep_stop in strips:
-        t = time.perf_counter()
-        reference_part = cut(reference, start, stop)
-        others_part = [cut(o, start, stop) for o in others]
-        masks_part = None if masks is None else Masks(*(None if m is None else cut(m, start, stop)
-                                                         for m in (masks.reference, masks.other)))
-        if pair:
-            costs = cost_volume(reference_part, others_part[0], params)
-            if masks_part is not None:
-                mask_costs(costs, params.labels, masks_part, COST_MAX)
-        else:
-            costs = multi_view_volume(reference_part, others_part, baselines, search, whole_shifts=fine)
-        timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
-        result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
-                                         baselines=tuple(baselines), masks=masks_part)
-        del costs
-        if fine or continuous:
-            t = time.perf_counter()
-            result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
-                                                 result.valid, params, from_coarse=fine)
-            if masks_part is not None and masks_part.reference is not None:
-                result.disparity[~masks_part.reference] = np.nan
-            timings["refine_continuous"] = timings.get("refine_continuous", 0.0) + time.perf_counter() - t
-        inner = slice(keep_start - start, keep_stop - start)
-        parts.append(MatchResult(*(cut(getattr(result, name), inner.start, inner.stop) for name in MAPS)))
+    for part, part_timings in done:
+        parts.append(part)
+        for key, value in part_timings.items():
+            timings[key] = timings.get(key, 0.0) + value
     if len(parts) == 1:
         out = parts[0]
     else:
