@@ -52,10 +52,9 @@ def _read_pair(folder: Path, name: str, epipolar: str, scale: float, transposed_
 
     from ici_cli.errors import InputError
     from ici_cli.fuse import PairMaps
+    from ici_cli.io.images import read_tiff
     from ici_cli.io.manifest import read_manifest
     from ici_cli.io.maps import read_map
-
-    from ici_cli.io.images import read_tiff
 
     disparity = read_map(folder / "disparity.tif")
     score = read_map(folder / "score.tif")

@@ -309,19 +309,6 @@ def _single_threaded() -> None:
         pass
 
 
-def _cut_job(job):
-    """A strip's task: its part of every image (so a worker process receives only that) and the rest as is."""
-    reference, others, baselines, params, search, axis, start, stop, keep_start, keep_stop, pair, fine, continuous, \
-        masks = job
-
-    def cut(image):
-        return None if image is None else np.ascontiguousarray(image[:, start:stop] if axis else image[start:stop])
-
-    masks_part = None if masks is None else Masks(cut(masks.reference), cut(masks.other))
-    return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
-            keep_stop - start, pair, fine, continuous, masks_part)
-
-
 def _match_strip(task) -> tuple[MatchResult, dict]:
     """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s)."""
     reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
@@ -385,9 +372,19 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     # the refinement holds every view's float32 grey levels for the strip; its own maps are per cache-sized tile
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
+    def task(strip):
+        """A strip's task: its part of every image (a worker process receives only that) and the rest as is."""
+        start, stop, keep_start, keep_stop = strip
+
+        def cut(image):
+            return None if image is None else np.ascontiguousarray(image[:, start:stop] if axis else image[start:stop])
+
+        masks_part = None if masks is None else Masks(cut(masks.reference), cut(masks.other))
+        return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
+                keep_stop - start, pair, fine, continuous, masks_part)
+
     timings: dict = {}
-    jobs = [(reference, others, baselines, params, search, axis, start, stop, keep_start, keep_stop, pair, fine,
-             continuous, masks) for start, stop, keep_start, keep_stop in strips]
+    tasks = map(task, strips)  # cut one strip at a time where they run here
     workers = strip_workers(params, len(strips))
     if workers > 1:
         # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×
@@ -396,13 +393,12 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        cut_jobs = [_cut_job(job) for job in jobs]
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                  initializer=_single_threaded) as pool:
-            done = list(progress.steps(pool.map(_match_strip, cut_jobs), what="matching strips", unit="strip",
-                                       total=len(cut_jobs)))
+            done = list(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
+                                       total=len(strips)))
     else:
-        done = [_match_strip(_cut_job(job)) for job in jobs]
+        done = list(map(_match_strip, tasks))
     parts = []
     for part, part_timings in done:
         parts.append(part)
