@@ -18,37 +18,74 @@ from ici_cli.cameras import MultiLineScanCamera, stage_frame
 from ici_cli.rectify.linescan import LineScanRectification
 
 
-def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame points at trigger 0, (T, W', 3) mm, and heights above the stage, (T, W') mm.
+@dataclass(frozen=True)
+class LineScanSurface:
+    """The reference view's points in the separable form a line-scan stack gives them.
 
-    ``disparity`` is the reference view's disparity (T, W') in triggers per unit baseline (NaN = none),
-    as ``ici match --views rectified.tif --vertical`` writes it. The geometry is the one the
-    rectification assumed (``rectification.camera``): for an uncalibrated rectification an ideal rig,
-    so that its heights are what an uncalibrated system would report.
+    The point at trigger k, column j is ``depth[k, j] · direction[j] + k · along`` (camera frame at trigger 0,
+    mm): every column has one ray and every trigger moves the object by one step. Keeping that form instead of
+    a (T, W', 3) array lets a height map and the point cloud's bounds be computed from two (T, W') planes.
+    """
+
+    depth: np.ndarray      # (T, W') Z' in the virtual frame, mm (NaN = no point)
+    direction: np.ndarray  # (W', 3) camera-frame point per mm of Z' for each column
+    along: np.ndarray      # (3,) camera-frame shift per trigger, mm (X_0 = X_k − k·s·t)
+    heights: np.ndarray    # (T, W') mm above the stage plane (NaN = no point)
+
+    def masked(self, keep: np.ndarray) -> "LineScanSurface":
+        """The same surface with no point where ``keep`` (T, W') is False."""
+        return LineScanSurface(np.where(keep, self.depth, np.nan), self.direction, self.along,
+                               np.where(keep, self.heights, np.nan))
+
+    def points(self, dtype=np.float64) -> np.ndarray:
+        """(T, W', 3) points in mm; rows with no point are NaN in all three coordinates."""
+        triggers = self.depth.shape[0]
+        points = np.empty(self.depth.shape + (3,), dtype)
+        # in place: NumPy's broadcast of a length-3 last axis is 8× slower than these two passes
+        np.multiply(self.depth[..., None], self.direction[None].astype(dtype), out=points, casting="same_kind")
+        points += (np.arange(triggers, dtype=np.float64)[:, None, None] * self.along).astype(dtype)
+        return points
+
+    def project(self, vector: np.ndarray) -> np.ndarray:
+        """(T, W') coordinate of every point along ``vector`` (3,) (``point · vector``), mm."""
+        vector = np.asarray(vector, np.float64)
+        k = np.arange(self.depth.shape[0], dtype=np.float64)[:, None]
+        return self.depth * (self.direction @ vector)[None, :] + k * float(self.along @ vector)
+
+
+def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification) -> LineScanSurface:
+    """The reference view's points and heights above the stage, from its disparity (T, W').
+
+    ``disparity`` is in triggers per unit baseline (NaN = none), as ``ici match --views rectified.tif
+    --vertical`` writes it. The geometry is the one the rectification assumed (``rectification.camera``): for
+    an uncalibrated rectification an ideal rig, so that its heights are what an uncalibrated system would report.
     """
     camera = rectification.camera
     K = camera.camera.K
     f, fy, cu, cv = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    triggers, width = disparity.shape
+    width = disparity.shape[1]
     if width != rectification.u_virtual.size:
         raise ValueError(f"the disparity map is {width} columns wide but the rectification has "
                          f"{rectification.u_virtual.size}")
     ref = rectification.reference_view
-    depth = rectification.stage_depth[None, :] - disparity * (fy * camera.step_mm / rectification.unit_px)
+    depth = rectification.stage_depth[None, :] - np.asarray(disparity, np.float64) * (
+        fy * camera.step_mm / rectification.unit_px)
     # the point at trigger 0 is depth · Rᵀ(x'_j, y'_j, 1) − k·s·t, linear in depth and k: rotate the column's
     # direction once instead of every point (Rᵀ · p for row vectors is p @ R)
     direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
                           np.ones(width)], axis=-1) @ rectification.rotation
-    along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)  # X_0 = X_k − k·s·t
-    k = np.arange(triggers, dtype=np.float64)[:, None, None]
-    # in place: NumPy's broadcast of a length-3 last axis is 8× slower than these two passes
-    points = np.empty((triggers, width, 3))
-    np.multiply(depth[..., None], direction[None], out=points)
-    points += k * along
+    along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)
+    surface = LineScanSurface(depth, direction, along, np.empty(0))
     plane = camera.stage_plane
-    heights = plane.distance_mm - (depth * (direction @ plane.normal)[None, :]
-                                   + k[..., 0] * float(along @ plane.normal))
-    return points, heights
+    heights = plane.distance_mm - surface.project(plane.normal)
+    return LineScanSurface(depth, direction, along, heights)
+
+
+def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points at trigger 0, (T, W', 3) mm, and heights above the stage, (T, W') mm
+    (``line_scan_surface`` with the points spelled out)."""
+    surface = line_scan_surface(disparity, rectification)
+    return surface.points(), surface.heights
 
 
 @dataclass(frozen=True)
@@ -74,24 +111,51 @@ class HeightMap:
 
 def height_map(points: np.ndarray, heights: np.ndarray, camera: MultiLineScanCamera, *,
                spacing_mm: float | None = None) -> HeightMap:
-    """Average the points' heights into square cells of ``spacing_mm`` (default: the step per trigger)."""
-    spacing = float(spacing_mm or camera.step_mm)
+    """Average the points' heights (mm) into square stage cells of ``spacing_mm`` (default: the step per trigger)."""
     basis, origin = stage_frame(camera)
     flat = points.reshape(-1, 3)
-    values = heights.reshape(-1)
-    ok = np.isfinite(values) & np.isfinite(flat[:, 0]) & np.isfinite(flat[:, 1]) & np.isfinite(flat[:, 2])
+    # (p − origin) · basis as p · basis − origin · basis: subtracting a 3-vector from N points is slow in NumPy
+    ab = flat @ basis[:2].T - origin @ basis[:2].T
+    return _grid(ab[:, 0], ab[:, 1], heights.reshape(-1), camera, spacing_mm, basis, origin)
+
+
+def surface_height_map(surface: LineScanSurface, camera: MultiLineScanCamera, *,
+                       spacing_mm: float | None = None) -> HeightMap:
+    """``height_map`` of a line-scan surface, from its two stage coordinates without building its points."""
+    basis, origin = stage_frame(camera)
+    a = surface.project(basis[0]) - float(origin @ basis[0])
+    b = surface.project(basis[1]) - float(origin @ basis[1])
+    return _grid(a.reshape(-1), b.reshape(-1), surface.heights.reshape(-1), camera, spacing_mm, basis, origin)
+
+
+def _grid(a: np.ndarray, b: np.ndarray, values: np.ndarray, camera: MultiLineScanCamera, spacing_mm, basis,
+          origin) -> HeightMap:
+    """Mean of ``values`` per cell of the (a, b) stage coordinates (mm); NaN in any of the three = no point."""
+    spacing = float(spacing_mm or camera.step_mm)
+    ok = np.isfinite(values) & np.isfinite(a) & np.isfinite(b)
     if not ok.any():
         raise ValueError("no point has a height")
-    # (p − origin) · basis as p · basis − origin · basis: subtracting a 3-vector from N points is slow in NumPy
-    ab = (flat @ basis[:2].T)[ok] - origin @ basis[:2].T
-    a0 = np.floor(ab[:, 0].min() / spacing) * spacing
-    b0 = np.floor(ab[:, 1].min() / spacing) * spacing
-    column = np.round((ab[:, 0] - a0) / spacing).astype(np.int64)
-    row = np.round((ab[:, 1] - b0) / spacing).astype(np.int64)
+    # masked reductions and in-place passes instead of copying the valid points out: a 20 000-trigger capture
+    # is 8 million points, and every fresh array of that size costs more than the arithmetic on it
+    a0 = np.floor(np.min(a, where=ok, initial=np.inf) / spacing) * spacing
+    b0 = np.floor(np.min(b, where=ok, initial=np.inf) / spacing) * spacing
+    column = _cell(a, a0, spacing, ok)
+    row = _cell(b, b0, spacing, ok)
     shape = (int(row.max()) + 1, int(column.max()) + 1)
-    index = row * shape[1] + column
-    total = np.bincount(index, weights=values[ok], minlength=shape[0] * shape[1])
-    count = np.bincount(index, minlength=shape[0] * shape[1])
+    row *= shape[1]
+    row += column
+    row[~ok] = shape[0] * shape[1]  # one extra bin gathers what has no point, dropped below
+    total = np.bincount(row, weights=np.where(ok, values, 0.0), minlength=shape[0] * shape[1] + 1)[:-1]
+    count = np.bincount(row, minlength=shape[0] * shape[1] + 1)[:-1]
     with np.errstate(invalid="ignore", divide="ignore"):
         grid = np.where(count > 0, total / count, np.nan).reshape(shape)
     return HeightMap(grid.astype(np.float32), float(a0), float(b0), spacing, origin, basis)
+
+
+def _cell(coordinate: np.ndarray, start: float, spacing: float, ok: np.ndarray) -> np.ndarray:
+    """Index of the nearest cell centre (int64), 0 where ``ok`` is False."""
+    x = np.subtract(coordinate, start)
+    x /= spacing
+    np.rint(x, out=x)
+    x[~ok] = 0
+    return x.astype(np.int64)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ici_cli.heights import height_map, line_scan_points
+from ici_cli.heights import height_map, line_scan_points, line_scan_surface, surface_height_map
 from ici_cli.rectify.linescan import plan
 from ici_cli.simulate.ici import IciParameters, line_scan_camera
 
@@ -59,6 +59,26 @@ def test_height_map_grid(rig):
     assert np.nanmax(hm.heights) == pytest.approx(np.max(heights), rel=1e-6)
     assert np.nanmin(hm.heights) == pytest.approx(0.0, abs=1e-9)
     assert np.isfinite(hm.heights).mean() > 0.8  # one trigger per cell along, about one column per cell across
+
+
+def test_the_height_map_from_the_surface_is_the_one_from_its_points(rig):
+    """``ici export-pointcloud`` bins the stage coordinates of the separable surface without building its
+    (T, W', 3) points: the same cells, the same means, and float32 points within 0.1 µm of float64."""
+    camera, rect = rig
+    rng = np.random.default_rng(1)
+    disparity = rng.uniform(0, 1.5, (300, rect.u_virtual.size))
+    disparity[rng.random(disparity.shape) < 0.1] = np.nan
+    keep = rng.random(disparity.shape) > 0.05
+    surface = line_scan_surface(disparity, rect).masked(keep)
+    points = surface.points()
+    expected = height_map(points, surface.heights, camera)
+    got = surface_height_map(surface, camera)
+    assert (got.a0_mm, got.b0_mm) == pytest.approx((expected.a0_mm, expected.b0_mm), abs=1e-12)
+    assert np.array_equal(np.isfinite(got.heights), np.isfinite(expected.heights))
+    assert np.nanmax(np.abs(got.heights - expected.heights)) < 1e-6
+    single = surface.points(np.float32)
+    assert np.array_equal(np.isnan(single), np.isnan(points))
+    assert np.nanmax(np.abs(single - points)) < 1e-4  # mm
 
 
 def test_a_transport_along_the_sensor_rows_is_refused_in_one_line():

@@ -94,7 +94,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         results = {}
         with manifest.stage("points"):
             if line_scan:
-                from ici_cli.heights import height_map, line_scan_points
+                from ici_cli.heights import line_scan_surface, surface_height_map
                 from ici_cli.rectify.linescan import plan
 
                 if len(calibration.line_scan_cameras) != 1:
@@ -102,11 +102,11 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                 camera = next(iter(calibration.line_scan_cameras.values()))
                 rect = plan(camera, calibrated=_rectified_calibrated(match, stack))
                 try:
-                    points, heights = line_scan_points(disparity.astype(np.float64), rect)
+                    surface = line_scan_surface(disparity, rect).masked(keep)
                 except ValueError as exc:
                     raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
-                points[~keep] = np.nan
-                heights = np.where(keep, heights, np.nan)
+                # float32 is what the PLY stores (0.03 µm steps at 300 mm) and halves the largest array
+                points = surface.points(np.float32)
                 colours = None
                 if stack:
                     from ici_cli.texture import all_in_focus
@@ -121,7 +121,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                                             grey_levels([views]))
                     write_image(out.path("all_in_focus.png"), as_uint8(texture))
                     colours = np.repeat(np.clip(texture / 255.0, 0, 1)[..., None], 3, axis=2)
-                grid = height_map(points, heights, rect.camera, spacing_mm=spacing_mm or None)
+                grid = surface_height_map(surface, rect.camera, spacing_mm=spacing_mm or None)
                 write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())
                 results["height_map"] = {"size": [int(grid.heights.shape[1]), int(grid.heights.shape[0])],
                                          "spacing_mm": grid.spacing_mm,
@@ -170,10 +170,12 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                 raise ProcessingError(str(exc)) from exc
             except OSError as exc:
                 raise ProcessingError(str(exc)) from exc
-        finite = points[np.all(np.isfinite(points), axis=-1)]
+        # a point with no disparity is NaN in all three coordinates, so NaN-aware bounds are those of the points
+        flat = points.reshape(-1, 3)
         results.update({"points": count, "mode": "line-scan" if line_scan else "pinhole",
                         "frame": "camera at trigger 0" if line_scan else (frame or "reference camera"),
-                        "bounds_mm": [finite.min(axis=0).round(3).tolist(), finite.max(axis=0).round(3).tolist()]})
+                        "bounds_mm": [np.nanmin(flat, axis=0).astype(np.float64).round(3).tolist(),
+                                      np.nanmax(flat, axis=0).astype(np.float64).round(3).tolist()]})
         return results
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
