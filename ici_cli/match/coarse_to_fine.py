@@ -81,43 +81,50 @@ _POLE = np.sqrt(3.0) - 2.0
 _PREFILTER = (np.sqrt(3.0) * _POLE ** np.abs(np.arange(-7, 8))).astype(np.float32)
 
 
-def _spline_rows(image: np.ndarray) -> np.ndarray:
-    """The cubic B-spline coefficients of every row (so that the spline interpolates the samples), with one
-    column replicated on the left and two on the right, flattened row-major: the four taps of any column
-    0..W−1 then lie inside their own row."""
+def _spline_rows(image: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The cubic B-spline of every row (so that it interpolates the samples) as the four polynomial
+    coefficients a0…a3 of each interval [x, x + 1): value(x + t) = a0 + a1·t + a2·t² + a3·t³.
+
+    One column is replicated on the left and two on the right before the intervals are formed, and each
+    coefficient image is flattened row-major (W + 3 − 3 = W intervals per row, one index per pixel): sampling
+    is then one look-up per coefficient and a Horner step, instead of four taps weighted by four cubics.
+    """
     import cv2
 
     coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
                                 borderType=cv2.BORDER_REFLECT)
-    return cv2.copyMakeBorder(coefficients, 0, 0, 1, 2, cv2.BORDER_REPLICATE).reshape(-1)
+    c = cv2.copyMakeBorder(coefficients, 0, 0, 1, 2, cv2.BORDER_REPLICATE)
+    c0, c1, c2, c3 = c[:, :-3], c[:, 1:-2], c[:, 2:-1], c[:, 3:]
+    # the uniform cubic B-spline's basis matrix applied to the taps x − 1 … x + 2
+    return tuple(np.ascontiguousarray(a, np.float32).reshape(-1) for a in (
+        (c0 + 4.0 * c1 + c2) / 6.0, (c2 - c0) / 2.0, (c0 - 2.0 * c1 + c2) / 2.0, (c3 - c0) / 6.0 + (c1 - c2) / 2.0))
 
 
-def _spline_sample(flat: np.ndarray, row_starts: np.ndarray, x: np.ndarray, width: int):
+def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int):
     """Values and x-derivatives of an image (``_spline_rows``) at columns ``x`` (H, W) of each row.
 
     Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
     (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
-    pixels. Columns outside 0..W−1 take the nearest edge's taps."""
+    pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated)."""
     x0 = np.clip(np.floor(x), 0, width - 1)
     t = x - x0
-    index = row_starts + x0.astype(np.int32)  # of tap x0 − 1 in the padded row
-    s = 1.0 - t
-    t2 = t * t
-    # the B-spline's four weights at x0 − 1 … x0 + 2 and their derivatives in t
-    weights = (s * s * s / 6.0, (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
-               t2 * t / 6.0)
-    slopes = (-0.5 * s * s, 1.5 * t2 - 2.0 * t, -1.5 * t2 + t + 0.5, 0.5 * t2)
-    value = np.zeros(x.shape, np.float32)
-    slope = np.zeros(x.shape, np.float32)
-    for tap, (weight, dweight) in enumerate(zip(weights, slopes)):
-        sample = np.take(flat[tap:], index)
-        value += weight * sample
-        slope += dweight * sample
+    index = row_starts + x0.astype(np.int32)
+    a0, a1, a2, a3 = (np.take(a, index) for a in spline)
+    value = a3 * t
+    value += a2
+    value *= t
+    value += a1
+    value *= t
+    value += a0
+    slope = a3 * (3.0 * t)
+    slope += 2.0 * a2
+    slope *= t
+    slope += a1
     return value, slope
 
 
 #: pixels per tile of the refinement: its two dozen float32 maps then stay in the processor's cache
-TILE_PIXELS = 1 << 16
+TILE_PIXELS = 1 << 17
 
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
@@ -148,16 +155,17 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     The image is refined in tiles of columns with a margin that holds the largest shift and the windows'
     support, each tile in one thread: the result is the same for any number of threads and tile order.
     """
-    from ici_cli.match.costs import grey
-
     h, w = disparity.shape
-    reference = grey(reference)
-    others = [grey(o) for o in others]
+    # normalised once over the whole image (each tile then sees the same values as without tiles)
+    reference = normalised(reference, normalise_sigma)
+    others = [normalised(o, normalise_sigma) for o in others]
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
     if occlusion != "sides" or not (sides[0] and sides[1]):
         sides = [list(range(len(baselines)))]
     widest = max(abs(b) for b in baselines)
-    margin = int(np.ceil(max(abs(low), abs(high)) * widest)) + 3 + int(np.ceil(3 * normalise_sigma + 3 * window_sigma))
+    # a tile's margin holds the largest shift, the spline's taps and prefilter and the window's support
+    margin = (int(np.ceil(max(abs(low), abs(high)) * widest)) + 3 + _PREFILTER.size // 2
+              + int(np.ceil(3 * window_sigma)))
     width = max(64, TILE_PIXELS // max(h, 1))
     tiles = [(x0, min(x0 + width, w)) for x0 in range(0, w, width)]
     out = np.empty((h, w), np.float32)
@@ -167,7 +175,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         a, b = max(0, x0 - margin), min(w, x1 + margin)
         d = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
                             sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
-                            window_sigma=window_sigma, normalise_sigma=normalise_sigma, max_change=max_change)
+                            window_sigma=window_sigma, max_change=max_change)
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
 
     with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
@@ -176,14 +184,19 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
-                 iterations, window_sigma, normalise_sigma, max_change):
-    """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide."""
+                 iterations, window_sigma, max_change):
+    """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide
+    (``reference`` and ``others`` already normalised)."""
     import cv2
 
     h, w = disparity.shape
-    ref = normalised(reference, normalise_sigma)
-    flat_views = [_spline_rows(normalised(o, normalise_sigma)) for o in others]
-    row_starts = (np.arange(h, dtype=np.int32) * (w + 3))[:, None]
+    ref = reference
+    splines = [_spline_rows(o) for o in others]
+    row_starts = (np.arange(h, dtype=np.int32) * w)[:, None]
+    # a view whose every possible sample lies inside the image needs no mask (most tiles of a long capture)
+    reach = [(first_column - max(low * b, high * b), first_column + w - 1 - min(low * b, high * b))
+             for b in baselines]
+    whole = [lo >= 0 and hi <= image_width - 1 for lo, hi in reach]
     local = np.arange(w, dtype=np.float32)[None, :]
     d = np.ascontiguousarray(disparity, np.float32).copy()
     if max_change is not None:
@@ -201,17 +214,24 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         totals = [[np.zeros((h, w), np.float32) for _ in range(4)] for _ in sides]
         for k, b in enumerate(baselines):
             x = local - d * np.float32(b)  # the view's column, in this tile
-            value, slope = _spline_sample(flat_views[k], row_starts, x, w)
-            x += np.float32(first_column)  # … and in the image: the view sees nothing outside it
-            inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
-            r = (value - ref) * inside
+            value, slope = _spline_sample(splines[k], row_starts, x, w)
+            r = value
+            r -= ref
             # J = ∂r/∂d = −b · ∂I_k/∂x at x − d·b: the exact derivative of the interpolated residual
-            j = slope * (-np.float32(b)) * inside
+            j = slope
+            j *= -np.float32(b)
             jj, jr, rr, n = totals[side_of[k]]
+            if whole[k]:
+                n += 1.0
+            else:
+                x += np.float32(first_column)  # … in the image: the view sees nothing outside it
+                inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
+                r *= inside
+                j *= inside
+                n += inside
             jj += j * j
             jr += j * r
             rr += r * r
-            n += inside
         # how well the disparity fits right at each pixel (a window of σ 1 px; the better side where one
         # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
         # next to them towards the other surface, where the start (the regularised coarse match) fits better

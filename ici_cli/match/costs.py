@@ -137,16 +137,39 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
     ref_bits, other_bits = census_pair(reference, other, window, cache)
 
     def fill(part):
-        for j in part:
-            plane = volume[:, :, j]
-            plane[:] = COST_MAX
-            s = int(shifts[j])
-            if abs(s) < w:
-                ref_cols, other_cols = _columns(s, w)
-                plane[:, ref_cols] = lut[np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])]
+        scratch = _scratch(w)
+        for rows in _row_blocks(h):
+            for j in part:
+                plane = volume[rows, :, j]
+                plane[:] = COST_MAX
+                s = int(shifts[j])
+                if abs(s) < w:
+                    ref_cols, other_cols = _columns(s, w)
+                    plane[:, ref_cols] = lut[_hamming(ref_bits[rows, ref_cols], other_bits[rows, other_cols], scratch)]
 
     in_two_threads(fill, range(len(shifts)))
     return volume
+
+
+#: rows per block of the cost loops: a block's census words and distances stay in the processor's cache
+#: across the labels (2× faster than whole planes on a 421 × 5000 strip)
+BLOCK_ROWS = 16
+
+
+def _row_blocks(height: int):
+    return [np.s_[y: min(height, y + BLOCK_ROWS)] for y in range(0, height, BLOCK_ROWS)]
+
+
+def _scratch(width: int) -> tuple[np.ndarray, np.ndarray]:
+    """One block's buffers for :func:`_hamming` (one set per thread)."""
+    return np.empty((BLOCK_ROWS, width), np.uint64), np.empty((BLOCK_ROWS, width), np.uint8)
+
+
+def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
+    """Hamming distances (uint8) of two blocks of census words, in ``scratch`` (valid until the next call)."""
+    n, m = a.shape
+    xor = np.bitwise_xor(a, b, out=scratch[0][:n, :m])
+    return np.bitwise_count(xor, out=scratch[1][:n, :m])
 
 
 @register_cost("census")
@@ -189,24 +212,27 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):
-        for j in part:
-            plane = volume[:, :, j]
-            plane[:] = COST_MAX
-            s, c = int(shifts[j]), int(census_shifts[j])
-            if max(abs(s), abs(c)) >= w:
-                continue
-            if s == c:
+        scratch = _scratch(w)
+        full = np.empty((BLOCK_ROWS, w), np.uint8)
+        for rows in _row_blocks(h):
+            for j in part:
+                plane = volume[rows, :, j]
+                plane[:] = COST_MAX
+                s, c = int(shifts[j]), int(census_shifts[j])
+                if max(abs(s), abs(c)) >= w:
+                    continue
                 ref_cols, other_cols = _columns(s, w)
-                hamming = np.bitwise_count(ref_bits[:, ref_cols] ^ other_bits[:, other_cols])
-            else:  # the census term at its own whole shift (no match there: the largest distance)
-                full = np.full((h, w), bits, np.uint8)
-                rc, oc = _columns(c, w)
-                full[:, rc] = np.bitwise_count(ref_bits[:, rc] ^ other_bits[:, oc])
-                ref_cols, other_cols = _columns(s, w)
-                hamming = np.ascontiguousarray(full[:, ref_cols])
-            diff = cv2.absdiff(ref8[:, ref_cols], other8[:, other_cols])
-            ad = diff if channels == 1 else cv2.transform(diff, mean)
-            plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))
+                if s == c:
+                    hamming = _hamming(ref_bits[rows, ref_cols], other_bits[rows, other_cols], scratch)
+                else:  # the census term at its own whole shift (no match there: the largest distance)
+                    block = full[: plane.shape[0]]
+                    block[:] = bits
+                    rc, oc = _columns(c, w)
+                    block[:, rc] = _hamming(ref_bits[rows, rc], other_bits[rows, oc], scratch)
+                    hamming = np.ascontiguousarray(block[:, ref_cols])
+                diff = cv2.absdiff(ref8[rows, ref_cols], other8[rows, other_cols])
+                ad = diff if channels == 1 else cv2.transform(diff, mean)
+                plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))
 
     in_two_threads(fill, range(len(shifts)))
     return volume
