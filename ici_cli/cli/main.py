@@ -288,7 +288,10 @@ def cli(ctx: click.Context, verbose: int, quiet: int, json_output: bool, config:
 
 def main() -> None:
     """Console-script entry point."""
+    from ici_cli.threads import keep_freed_memory
+
     _stop_on_signals()
+    keep_freed_memory()  # 10-15 % of a long capture's match and export on this kind of machine
     cli.main(prog_name="ici")
 
 

@@ -296,19 +296,6 @@ def strip_workers(params: MatchParameters, n_strips: int) -> int:
     return max(1, min(workers, n_strips))
 
 
-def _single_threaded() -> None:
-    """A strip worker process: one thread for NumPy's and OpenCV's kernels, as the pool's workers of `ici run`."""
-    import os
-
-    os.environ["ICI_THREADS"] = "1"
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)
-    except ImportError:  # pragma: no cover - OpenCV is a dependency
-        pass
-
-
 def _match_strip(task) -> tuple[MatchResult, dict]:
     """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s)."""
     reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
@@ -393,8 +380,10 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        from ici_cli.threads import pin_one_thread
+
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_single_threaded) as pool:
+                                 initializer=pin_one_thread) as pool:
             done = list(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
                                        total=len(strips)))
     else:

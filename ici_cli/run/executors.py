@@ -17,11 +17,9 @@ import os
 from collections.abc import Callable, Iterator
 
 from ici_cli.errors import InputError
+from ici_cli.threads import THREAD_VARIABLES, keep_freed_memory, pin_one_thread
 
 EXECUTORS: dict[str, Callable[..., Iterator[dict]]] = {}
-
-_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-
 
 def register(name: str):
     def decorate(function):
@@ -31,19 +29,12 @@ def register(name: str):
     return decorate
 
 
-def pin_one_thread() -> None:
-    """Make this process use one core: BLAS/OpenMP, OpenCV and ici's own cost threads."""
-    for variable in _THREAD_VARIABLES:
-        os.environ[variable] = "1"
-    os.environ["ICI_THREADS"] = "1"
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def _run(task) -> dict:
     from ici_cli.run import process_capture
 
+    # a Dask worker's process was not started by ici: its nanny sets MALLOC_TRIM_THRESHOLD_=65536, under which
+    # glibc hands every freed array back and ici runs about 2× slower; this overrides it (also on late joiners)
+    keep_freed_memory()
     pipeline, capture, workspace, force = task
     return process_capture(pipeline, capture, workspace, force=force)
 
@@ -85,7 +76,7 @@ def _dask_client(workers: int, scheduler: str | None):
     # 1.3 s in a Dask worker against 0.7 s in a pool worker. Without it the two are the same. Dask's sampling
     # profiler (a thread that takes the GIL every 10 ms) is off too: nobody reads it here.
     # (LocalCluster's env= did not reach the workers' environment here: the nanny's pre-spawn environment does)
-    pinned = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in (*_THREAD_VARIABLES, "ICI_THREADS")}
+    pinned = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in (*THREAD_VARIABLES, "ICI_THREADS")}
     with dask.config.set({**pinned, "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           "distributed.worker.profile.enabled": False}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -100,14 +91,6 @@ def dask(tasks, *, workers: int = 2, scheduler: str | None = None) -> Iterator[d
     client, cluster = _dask_client(workers, scheduler)
     try:
         client.run(pin_one_thread)
-        trimming = {w for w, value in client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").items() if value}
-        if trimming:
-            import logging
-
-            logging.getLogger("ici_cli").warning(
-                "%d Dask workers run with MALLOC_TRIM_THRESHOLD_ set (Dask's default), which makes ici about 2× slower "
-                "there; start them with DASK_CONFIG pointing at the project's scripts/dask folder (docs/operations.md)",
-                len(trimming))
         futures = [client.submit(_run, task, pure=False) for task in tasks]
         for future in as_completed(futures):
             yield future.result()
