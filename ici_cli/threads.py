@@ -25,11 +25,9 @@ def keep_freed_memory() -> bool:
     already counts. Returns False where the C library is not glibc (nothing to do there).
     """
     import ctypes
-    import ctypes.util
 
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+    try:  # glibc's soname directly: ctypes.util.find_library runs ldconfig, 20 ms of every command's start-up
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
         return False
     M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3

@@ -137,8 +137,8 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
     ref_bits, other_bits = census_pair(reference, other, window, cache)
 
     def fill(part):
-        scratch = _scratch(w)
-        for rows in _row_blocks(h):
+        scratch = _scratch(h, w)
+        for rows in _row_blocks(h, w):
             for j in part:
                 plane = volume[rows, :, j]
                 plane[:] = COST_MAX
@@ -151,18 +151,21 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
     return volume
 
 
-#: rows per block of the cost loops: a block's census words and distances stay in the processor's cache
-#: across the labels (2× faster than whole planes on a 421 × 5000 strip)
-BLOCK_ROWS = 16
+#: census words per block of the cost loops (512 kB): a block's words and distances stay in the processor's cache
+#: across the labels (2× faster than whole planes on a 421 × 5000 strip; an image a few hundred pixels wide
+#: is a few blocks, whose calls then cost less than the loop over them)
+BLOCK_WORDS = 1 << 16
 
 
-def _row_blocks(height: int):
-    return [np.s_[y: min(height, y + BLOCK_ROWS)] for y in range(0, height, BLOCK_ROWS)]
+def _row_blocks(height: int, width: int):
+    rows = max(8, BLOCK_WORDS // max(width, 1))
+    return [np.s_[y: min(height, y + rows)] for y in range(0, height, rows)]
 
 
-def _scratch(width: int) -> tuple[np.ndarray, np.ndarray]:
+def _scratch(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """One block's buffers for :func:`_hamming` (one set per thread)."""
-    return np.empty((BLOCK_ROWS, width), np.uint64), np.empty((BLOCK_ROWS, width), np.uint8)
+    rows = min(height, max(8, BLOCK_WORDS // max(width, 1)))
+    return np.empty((rows, width), np.uint64), np.empty((rows, width), np.uint8)
 
 
 def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
@@ -212,9 +215,9 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):
-        scratch = _scratch(w)
-        full = np.empty((BLOCK_ROWS, w), np.uint8)
-        for rows in _row_blocks(h):
+        scratch = _scratch(h, w)
+        full = np.empty_like(scratch[1])
+        for rows in _row_blocks(h, w):
             for j in part:
                 plane = volume[rows, :, j]
                 plane[:] = COST_MAX
