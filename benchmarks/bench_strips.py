@@ -1,0 +1,96 @@
+"""One long capture across processes: `ici match` of a 20 000-trigger stack with one strip worker against two
+(its strips of at most 5000 triggers are tasks of a process pool), the maps compared bit for bit; beside it, two
+independent single-threaded matches of one strip run alone and at once, which shows what two processes on this
+machine's two cores cost each other (memory bandwidth and caches shared).
+
+Run: .venv/bin/python benchmarks/bench_strips.py [--repeats 3]   (about 3 minutes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.bench_ici import SAMPLE, _timed, calibrate  # noqa: E402
+from benchmarks.bench_inline import HEIGHTS, _long_capture  # noqa: E402
+from benchmarks.common import ICI, table  # noqa: E402
+
+
+def _match(stack: Path, out: Path, workers: int, env: dict | None = None) -> subprocess.Popen:
+    return subprocess.Popen([ICI, "-q", "match", "--views", str(stack), "--vertical", "--height-range-mm", HEIGHTS,
+                             "--workers", str(workers), "-o", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env={**os.environ, **(env or {})})
+
+
+def _wait(process: subprocess.Popen) -> None:
+    if process.wait() != 0:
+        raise RuntimeError(process.stderr.read().decode())
+
+
+def _strip_seconds(out: Path) -> float:
+    """The matcher's own time (s) summed over the strips, from the manifest."""
+    timings = json.loads((out / "manifest.json").read_text())["results"]["match_timings_s"]
+    return sum(timings[k] for k in ("cost", "aggregate", "refine", "refine_continuous") if k in timings)
+
+
+def main() -> None:
+    import tifffile
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        calibrate(work / "calib.json")
+        _timed("rectify", _long_capture(work / "long", 20000), "--calib", work / "calib.json", "-o", work / "r")
+        stack = work / "r" / "rectified.tif"
+        rows, best = [], {}
+        for workers in (1, 2):
+            times, strip_s = [], []
+            for repeat in range(args.repeats):
+                out = work / f"m{workers}_{repeat}"
+                start = time.perf_counter()
+                _wait(_match(stack, out, workers))
+                times.append(time.perf_counter() - start)
+                strip_s.append(_strip_seconds(out))
+            best[workers] = min(times)
+            rows.append([f"{workers}", f"{min(times):.1f}", f"{np.median(times):.1f}", f"{np.median(strip_s):.1f}"])
+        same = all(np.array_equal(tifffile.imread(work / "m1_0" / name), tifffile.imread(work / "m2_0" / name),
+                                  equal_nan=True) for name in ("disparity.tif", "confidence.tif", "validity.tif"))
+
+        # one 5000-trigger strip, single-threaded: alone, then two at once in separate processes
+        pages = tifffile.imread(stack)
+        (work / "s").mkdir()
+        tifffile.imwrite(work / "s" / "rectified.tif", np.ascontiguousarray(pages[:, :5000]), compression="zlib")
+        (work / "s" / "rectified.json").write_text((work / "r" / "rectified.json").read_text())
+        one = {"ICI_THREADS": "1"}
+        alone, together = [], []
+        for repeat in range(args.repeats):
+            _wait(_match(work / "s" / "rectified.tif", work / f"a{repeat}", 1, one))
+            alone.append(_strip_seconds(work / f"a{repeat}"))
+            pair = [_match(work / "s" / "rectified.tif", work / f"t{repeat}{k}", 1, one) for k in (0, 1)]
+            for process in pair:
+                _wait(process)
+            together += [_strip_seconds(work / f"t{repeat}{k}") for k in (0, 1)]
+    print("ici match of a 20 000-trigger capture (9 views × 421 px, heights −0.5 … 3.0 mm, coarse to fine), 4 strips "
+          f"of at most 5000 triggers; whole command wall clock, {args.repeats} runs\n")
+    print(table(["strip workers", "best s", "median s", "matcher's own time summed over strips, s"], rows))
+    print(f"\n- 2 workers / 1 worker: {best[1] / best[2]:.2f}× (goal ≥ 1.7×); maps identical bit for bit: "
+          f"{'yes' if same else 'NO'}")
+    print(f"- one 5000-trigger strip, one thread: {np.median(alone):.2f} s alone, {np.median(together):.2f} s each "
+          f"when two run at once in separate processes ({np.median(together) / np.median(alone):.2f}× slower)")
+
+
+if __name__ == "__main__":
+    main()
