@@ -22,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.bench_ici import SAMPLE, _timed, calibrate  # noqa: E402
+from benchmarks.bench_ici import _timed, calibrate  # noqa: E402
 from benchmarks.bench_inline import HEIGHTS, _long_capture  # noqa: E402
 from benchmarks.common import ICI, table  # noqa: E402
 
