@@ -1,6 +1,7 @@
 """Line-scan rigs other than the sample's, rendered by the simulator and taken through the whole chain: a camera
-mounted turned by 180° over the belt with its rows listed bottom to top, unevenly spaced sensor rows, and a camera
-looking at the belt through a fold mirror. The
+mounted turned by 180° over the belt with its rows listed bottom to top, unevenly spaced sensor rows, a camera
+looking at the belt through a fold mirror, and a narrow-field lens with strong k2 (calibrated with a board of its
+own size). The
 chain's targets (steps within 10 µm RMS above the stage plane, coins within 1 % of their thickness against the
 stage beside them) against the simulator's ground truth, once with the rig's true calibration (what rectify,
 match and export do with the mounting) and once with the calibration estimated from the rig's own board images
@@ -21,6 +22,9 @@ RIGS = {
     # a fold mirror: every image mirrored; the chain measures the mirror image of the part (its ground truth in
     # objects.json is in that frame: across axis a → −a), heights unchanged
     "through a fold mirror": ["--mounting", "mirrored"],
+    # f = 4000 px with k1 −0.25, k2 0.4: 5 mm of height per px of disparity, twice the sample's, so every bias of
+    # the sub-pixel chain counts double; its field of view takes a board of 4 mm squares moved over 20 mm
+    "narrow-field lens with strong k2": ["--focal-px", 4000, "--lens-distortion=-0.25,0.4,0,0,0", "--width", 1100],
 }
 
 
@@ -29,8 +33,9 @@ def rig(request, tmp_path_factory):
     work = tmp_path_factory.mktemp("rig")
     folder = work / "capture"
     run("simulate", "ici", folder, *RIGS[request.param])
+    square_mm = json.loads((folder / "ground_truth" / "objects.json").read_text())["board"]["square_mm"]
     run("calibrate", "ici", "--intrinsics", f"{folder}/calibration_images/intrinsics/*.png", "--transport",
-        folder / "calibration_images/transport/positions.json", "--square-mm", 8, "--capture",
+        folder / "calibration_images/transport/positions.json", "--square-mm", square_mm, "--capture",
         folder / "capture.tif", "-o", work / "estimated.json")
     return request.param, work, folder
 
@@ -53,7 +58,8 @@ def _chain(work, folder, calibration, tag):
 
 @pytest.mark.slow
 def test_the_chain_handles_the_rig_with_its_true_calibration(rig):
-    # measured: 3.4 µm (turned 180°), 6.4 µm (uneven rows), 4.2 µm (fold mirror); coins within 0.5 %
+    # measured: 3.4 µm (turned 180°), 6.4 µm (uneven rows), 4.2 µm (fold mirror), 7.7 µm (narrow field, 13.9 µm
+    # with a bilinear rectification); coins within 0.7 %
     name, work, folder = rig
     steps_rms, coins = _chain(work, folder, folder / "calibration.json", "true")
     assert steps_rms <= 10.0, name
@@ -63,7 +69,8 @@ def test_the_chain_handles_the_rig_with_its_true_calibration(rig):
 @pytest.mark.slow
 def test_the_chain_handles_the_rig_with_its_own_calibration(rig):
     # measured 5.1 µm RMS turned 180° (10.4 µm with cornerSubPix's corners, 0.07 px RMS from the truth, before the
-    # sector-based fit), 3.4 µm through a fold mirror; coins within 0.3 %
+    # sector-based fit), 3.4 µm through a fold mirror, 8.3 µm with the narrow-field lens (its distortion fitted as
+    # k1 alone: the corners reach 69 % of the field radius); coins within 0.8 %
     name, work, folder = rig
     steps_rms, coins = _chain(work, folder, work / "estimated.json", "own")
     assert all(abs(error) <= 0.01 for error in coins.values()), (name, coins)
@@ -89,17 +96,3 @@ def test_the_mirrored_rig_is_the_mirror_image_of_the_upright_one():
     height = lambda cam, X: cam.stage_plane.distance_mm - X @ cam.stage_plane.normal  # noqa: E731
     assert np.allclose(height(upright, points), height(mirror, points * flip))
     assert mirror.column_offset + mirror.width == width - upright.column_offset
-
-
-@pytest.mark.slow
-def test_a_narrow_field_lens_with_strong_k2_through_the_chain(tmp_path):
-    """f = 4000 px with k1 −0.25, k2 0.4 (the narrow-field rig of the issue on real line-scan rigs): 5 mm of height
-    per px of disparity, twice the sample's, so every bias of the sub-pixel chain counts double. With the rig's
-    true calibration: steps within 10 µm RMS, coins within 1 % (measured 7.7 µm, 0.67 %; a bilinear rectification
-    gave 13.9 µm). Its own calibration is not tried: the simulator's stage board (80 × 56 mm) does not fit this
-    lens's 80 × 64 mm field whole at every transport position."""
-    folder = tmp_path / "capture"
-    run("simulate", "ici", folder, "--focal-px", 4000, "--lens-distortion=-0.25,0.4,0,0,0", "--width", 1100)
-    steps_rms, coins = _chain(tmp_path, folder, folder / "calibration.json", "true")
-    assert steps_rms <= 10.0
-    assert all(abs(error) <= 0.01 for error in coins.values()), coins

@@ -100,6 +100,13 @@ class ListOf(click.ParamType):
             self.fail(f"{value!r} is not a comma-separated list of {self.element.__name__}s", param, ctx)
 
 
+def _element_type(field: dataclasses.Field) -> type:
+    """The element type of a tuple field with an empty default, from its annotation (a string under
+    ``from __future__ import annotations``): int or str where it says so, float otherwise."""
+    annotation = str(field.type)
+    return int if "tuple[int" in annotation else str if "tuple[str" in annotation else float
+
+
 def dataclass_options(parameters_type: type, help_texts: dict[str, str], *,
                       exclude: tuple[str, ...] = ()) -> list[click.Option]:
     """One click option per field of a parameter dataclass, defaults and types from the fields.
@@ -119,7 +126,7 @@ def dataclass_options(parameters_type: type, help_texts: dict[str, str], *,
                                         help=help_text))
             continue
         if isinstance(default, tuple):
-            kind = ListOf(type(default[0]) if default else float)
+            kind = ListOf(type(default[0]) if default else _element_type(field))
             shown: object = ",".join(str(v) for v in default)
         else:
             kind, shown = type(default), True

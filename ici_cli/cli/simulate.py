@@ -43,7 +43,9 @@ HELP = {
     "step_mm": "Transport per trigger, mm.",
     "step_heights_mm": "Staircase step heights, mm, comma-separated.",
     "intrinsics_boards": "Number of area-mode board views for the intrinsics.",
-    "transport_positions": "Trigger counts of the board-on-stage views, comma-separated.",
+    "transport_positions": "Trigger counts of the board-on-stage views, comma-separated (none: five over 40 mm of "
+                           "stage, less for a narrower field of view; the board's squares then shrink likewise, "
+                           "8 mm for the sample's field: see calibration_images/transport/positions.json).",
     "spaces_per_row": "Parking spaces per row (two rows).",
     "occupancy": "Probability that a space holds a car.",
     "space_width_mm": "Width of a parking space, mm.",

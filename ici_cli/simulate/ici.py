@@ -56,7 +56,7 @@ class IciParameters:
     samples: int = 2  # rays per pixel across the belt (anti-aliasing)
     intrinsics_boards: int = 12
     board_tilt_deg: float = 40.0  # largest tilt of the intrinsics board views
-    transport_positions: tuple[int, ...] = (0, 80, 160, 240, 320)
+    transport_positions: tuple[int, ...] = ()  # () = five positions over 40 mm of stage (less for longer lenses)
 
 
 SENSOR = (1280, 1024)
@@ -222,6 +222,28 @@ def height_map_gt(p: IciParameters, objects: dict, b_range: tuple[float, float],
     return heights, grid
 
 
+def field_zoom(p: IciParameters) -> float:
+    """How much narrower the rig's field of view on the stage is than the sample's (f = 2000 px at 250 mm), at least 1."""
+    return max(1.0, p.focal_px / 2000.0 * 250.0 / p.distance_mm)
+
+
+def stage_square_mm(p: IciParameters) -> float:
+    """The calibration board's square (mm) for the rig ``p``: 8 mm for the sample's field of view or a wider one,
+    smaller in proportion for a narrower one, so that the board and its travel on the stage stay inside it."""
+    return 8.0 / field_zoom(p)
+
+
+def transport_positions(p: IciParameters) -> tuple[int, ...]:
+    """Trigger counts of the board-on-stage views: ``p.transport_positions``, or five over 40 mm of stage at
+    f = 2000 px and 250 mm (the sample's 0 … 320 triggers of 0.125 mm), over proportionally less for a narrower
+    field, so that the board stays whole in the image at every position."""
+    if p.transport_positions:
+        return tuple(int(k) for k in p.transport_positions)
+    travel_mm = 40.0 / field_zoom(p)
+    last = int(round(travel_mm / p.step_mm))
+    return tuple(int(round(last * i / 4)) for i in range(5))
+
+
 @register("ici", IciParameters)
 def simulate_ici(p: IciParameters) -> Sample:
     rng = np.random.default_rng(p.seed)
@@ -237,12 +259,14 @@ def simulate_ici(p: IciParameters) -> Sample:
     sample.maps["ground_truth/height_map.tif"] = heights
 
     # calibration captures in area mode: the full sensor, no line read-out
-    board = Checkerboard((9, 6), 8.0)
+    # a board as large in the image whatever the lens: a longer focal length takes a smaller board (8 mm squares
+    # at f = 2000 px, 4 mm at 4000) and moves it less, as a narrow-field rig's board must fit its field
+    # (a shorter lens holds the 8 mm board nearer instead)
+    zoom, near = field_zoom(p), min(1.0, p.focal_px / 2000.0)
+    board = Checkerboard((9, 6), stage_square_mm(p))
     sensor_pose = {"sensor": Pose.identity()}
-    # the board as large in the image whatever the lens: a longer focal length holds it farther away
-    zoom = p.focal_px / 2000.0
-    intrinsics = board_poses(rng, board, count=p.intrinsics_boards, distance_mm=(210 * zoom, 290 * zoom),
-                             look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32 * zoom)
+    intrinsics = board_poses(rng, board, count=p.intrinsics_boards, distance_mm=(210 * near, 290 * near),
+                             look_at=[0, 0, 1], tilt_deg=p.board_tilt_deg, spread_mm=32 * near / zoom)
     sample.images.update(render_board_views(board, intrinsics, {"sensor": cam.camera}, sensor_pose, rng,
                                             noise=p.noise, seed=p.seed + 11, folder="calibration_images/intrinsics"))
     basis, origin = stage_frame(cam)
@@ -255,13 +279,16 @@ def simulate_ici(p: IciParameters) -> Sample:
     # turned a few degrees on the stage, as a board laid by hand is: edges aligned with the pixel grid
     # would bias the corner refinement the same way in every image
     board_R = board_R @ rotation(0, 0, 7.0)
-    centre = origin + np.array([0.0, -20.0, 0.0]) @ basis
+    stage_triggers = transport_positions(p)
+    # the travel centred on the optical axis
+    travel = (max(stage_triggers) + min(stage_triggers)) * cam.step_mm / 2
+    centre = origin + np.array([0.0, -travel, 0.0]) @ basis
     start = Pose(board_R, centre - board_R @ np.array([w / 2 - m, h / 2 - m, 0.0]))
-    moved = [Pose(start.R, start.t + k * cam.step_mm * cam.transport_direction) for k in p.transport_positions]
+    moved = [Pose(start.R, start.t + k * cam.step_mm * cam.transport_direction) for k in stage_triggers]
     images = render_board_views(board, moved, {"sensor": cam.camera}, sensor_pose, rng, noise=p.noise,
                                 seed=p.seed + 13, folder="calibration_images/transport")
     positions = {}
-    for index, (k, image) in enumerate(zip(p.transport_positions, images.values())):
+    for index, (k, image) in enumerate(zip(stage_triggers, images.values())):
         sample.images[f"calibration_images/transport/stage_{index:02d}.png"] = image
         positions[f"stage_{index:02d}.png"] = int(k)
     sample.documents["calibration_images/transport/positions.json"] = {
@@ -281,6 +308,7 @@ def simulate_ici(p: IciParameters) -> Sample:
         _mirror(sample, p)
     sample.summary = {"views": cam.n_views, "triggers": n_triggers, "width": cam.width,
                       "skew_deg": p.skew_deg, "step_heights_mm": list(p.step_heights_mm),
+                      "board_square_mm": stage_square_mm(p),
                       "coin_thickness_mm": {c["name"]: c["thickness_mm"] for c in objects["coins"]}}
     return sample
 
