@@ -6,8 +6,8 @@ refinement of every pixel around its coarse label.
   shifted by whole pixels (the nearest whole shift for narrower views), so no image is resampled per
   label; SGM regularises the coarse volume. Its cost and time do not depend on the precision asked.
 * **Fine:** Gauss–Newton (Lucas–Kanade) on the multi-view photometric residual of locally normalised
-  images (zero mean, unit contrast in a Gaussian window, so a gain or offset between views cancels),
-  summed over a Gaussian window, with the views on each side of the reference kept apart: where one side
+  images (zero mean, unit contrast in a Gaussian window, so a gain or offset between views cancels; a
+  narrower window next to the start's depth edges), summed over a Gaussian window, with the views on each side of the reference kept apart: where one side
   fits much worse (an occlusion, a highlight) only the other side's views are used. Every view's
   linearised residual is weighted by its baseline², so a wide view pins the disparity finer. The views are
   sampled by cubic B-spline interpolation, and each pixel keeps the iterate (the start included) that fits
@@ -37,6 +37,10 @@ PAIR_CHANGE = 0.5
 AUTO_MIN_VIEWS = 4
 #: a side of the views is used alone where its mean residual is below this fraction of the other side's
 SIDE_RATIO = 0.5
+#: σ (px) of the normalisation next to a depth edge of the start (neighbours more than one px of the widest
+#: view's shift apart), instead of the refinement's normalise_sigma, and the σ (px) its weight fades over
+EDGE_NORMALISE_SIGMA = 1.0
+EDGE_FADE_SIGMA = 1.5
 
 
 def coarse_parameters(params: MatchParameters, baselines: list[float]) -> MatchParameters:
@@ -62,6 +66,49 @@ def uses_coarse_to_fine(params: MatchParameters, baselines: list[float]) -> bool
         both_sides = min(baselines) < 0 < max(baselines)
         return finer and both_sides and len(baselines) >= AUTO_MIN_VIEWS
     return params.search == "coarse-to-fine"
+
+
+def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
+                          start: np.ndarray, sigma: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The images :func:`normalised` over σ ``sigma`` px, and over EDGE_NORMALISE_SIGMA within 3σ of a depth
+    edge of the ``start`` disparity (H, W), blended smoothly.
+
+    Next to a depth edge the normalisation window of each view holds a different mix of the two surfaces (the
+    near one shifts further), so the normalised views disagree there even at the right disparity, and the
+    refinement pulled the stage next to a coin up by 100–200 µm within 0.25 mm of its edge (σ 3 px). A narrow
+    window there keeps the views comparable (+40 µm), while the wide one elsewhere keeps the noise down. Each
+    view takes the blend weight of the reference pixel it sees, x + d·b at its own x (the start's disparity
+    at x: the weight is smooth and the edge band wider than the shift).
+    """
+    import cv2
+
+    h, w = start.shape
+    d = np.asarray(start, np.float32)
+    widest = max(abs(b) for b in baselines)
+    jump = np.zeros((h, w), bool)
+    across = np.abs(np.diff(d, axis=1)) > 1.0 / widest
+    along = np.abs(np.diff(d, axis=0)) > 1.0 / widest
+    jump[:, :-1] |= across
+    jump[:, 1:] |= across
+    jump[:-1, :] |= along
+    jump[1:, :] |= along
+    if not jump.any():
+        return normalised(reference, sigma), [normalised(o, sigma) for o in others]
+    radius = int(np.ceil(3 * sigma))
+    band = cv2.dilate(jump.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
+    weight = cv2.GaussianBlur(band.astype(np.float32), (0, 0), EDGE_FADE_SIGMA, borderType=cv2.BORDER_REFLECT)
+
+    def blend(image, near_edge):
+        wide = normalised(image, sigma)
+        wide += near_edge * (normalised(image, EDGE_NORMALISE_SIGMA) - wide)
+        return wide
+
+    columns = np.arange(w, dtype=np.float32)[None, :]
+    views = []
+    for other, b in zip(others, baselines):
+        seen = np.clip(np.round(columns + d * np.float32(b)), 0, w - 1).astype(np.int64)
+        views.append(blend(other, np.take_along_axis(weight, seen, axis=1)))
+    return blend(reference, weight), views
 
 
 def normalised(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -157,8 +204,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     """
     h, w = disparity.shape
     # normalised once over the whole image (each tile then sees the same values as without tiles)
-    reference = normalised(reference, normalise_sigma)
-    others = [normalised(o, normalise_sigma) for o in others]
+    reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma)
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
     if occlusion != "sides" or not (sides[0] and sides[1]):
         sides = [list(range(len(baselines)))]
