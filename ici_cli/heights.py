@@ -48,9 +48,14 @@ class LineScanSurface:
 
     def project(self, vector: np.ndarray) -> np.ndarray:
         """(T, W') coordinate of every point along ``vector`` (3,) (``point · vector``), mm."""
-        vector = np.asarray(vector, np.float64)
-        k = np.arange(self.depth.shape[0], dtype=np.float64)[:, None]
-        return self.depth * (self.direction @ vector)[None, :] + k * float(self.along @ vector)
+        return _coordinate(self.depth, self.direction, self.along, vector)
+
+
+def _coordinate(depth, direction, along, vector) -> np.ndarray:
+    """``(depth[k, j] · direction[j] + k · along) · vector`` for every trigger k and column j, without the points."""
+    vector = np.asarray(vector, np.float64)
+    k = np.arange(depth.shape[0], dtype=np.float64)[:, None]
+    return depth * (direction @ vector)[None, :] + k * float(along @ vector)
 
 
 def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification) -> LineScanSurface:
@@ -75,10 +80,8 @@ def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectificatio
     direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
                           np.ones(width)], axis=-1) @ rectification.rotation
     along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)
-    surface = LineScanSurface(depth, direction, along, np.empty(0))
     plane = camera.stage_plane
-    heights = plane.distance_mm - surface.project(plane.normal)
-    return LineScanSurface(depth, direction, along, heights)
+    return LineScanSurface(depth, direction, along, plane.distance_mm - _coordinate(depth, direction, along, plane.normal))
 
 
 def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:

@@ -7,11 +7,11 @@ refinement of every pixel around its coarse label.
   label; SGM regularises the coarse volume. Its cost and time do not depend on the precision asked.
 * **Fine:** Gauss–Newton (Lucas–Kanade) on the multi-view photometric residual of locally normalised
   images (zero mean, unit contrast in a Gaussian window, so a gain or offset between views cancels; a
-  narrower window next to the start's depth edges), summed over a Gaussian window, with the views on each side of the reference kept apart: where one side
-  fits much worse (an occlusion, a highlight) only the other side's views are used. Every view's
-  linearised residual is weighted by its baseline², so a wide view pins the disparity finer. The views are
-  sampled by cubic B-spline interpolation, and each pixel keeps the iterate (the start included) that fits
-  best right at the pixel, since the window straddles depth edges.
+  narrower window next to the start's depth edges), summed over a Gaussian window, with the views on each
+  side of the reference kept apart: where one side fits much worse (an occlusion, a highlight) only the
+  other side's views are used. Every view's linearised residual is weighted by its baseline², so a wide
+  view pins the disparity finer. The views are sampled by cubic B-spline interpolation, and each pixel keeps
+  the iterate (the start included) that fits best right at the pixel, since the window straddles depth edges.
 
 Disparities are in px of the unit baseline: view k sees the reference pixel x at x − d·b_k (same row).
 """
