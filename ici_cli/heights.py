@@ -81,7 +81,8 @@ def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectificatio
                           np.ones(width)], axis=-1) @ rectification.rotation
     along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)
     plane = camera.stage_plane
-    return LineScanSurface(depth, direction, along, plane.distance_mm - _coordinate(depth, direction, along, plane.normal))
+    heights = plane.distance_mm - _coordinate(depth, direction, along, plane.normal)
+    return LineScanSurface(depth, direction, along, heights)
 
 
 def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:
