@@ -20,7 +20,7 @@ def keep_freed_memory() -> bool:
     The matcher frees and allocates arrays of tens of MB per strip and per tile. By default glibc maps arrays
     above its threshold (128 kB, growing to at most 32 MB) afresh and trims the heap's freed top, so each one
     is faulted in page by page again; on this kind of virtual machine that first touch costs more than the
-    arithmetic, and more again when two processes fault at once (two strip workers: 1.3× instead of 1.9×).
+    arithmetic (one process's match of 20 000 triggers: 15.3 s with glibc's defaults, 13.0 s without them).
     The thresholds raised here keep the pages: a worker's memory stays at its peak, which the memory budget
     already counts. Returns False where the C library is not glibc (nothing to do there).
     """

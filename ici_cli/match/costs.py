@@ -157,14 +157,19 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
 BLOCK_WORDS = 1 << 16
 
 
+def _block_rows(height: int, width: int) -> int:
+    """Rows per block: BLOCK_WORDS census words, at least 8 rows, at most the image."""
+    return min(height, max(8, BLOCK_WORDS // max(width, 1)))
+
+
 def _row_blocks(height: int, width: int):
-    rows = max(8, BLOCK_WORDS // max(width, 1))
+    rows = _block_rows(height, width)
     return [np.s_[y: min(height, y + rows)] for y in range(0, height, rows)]
 
 
 def _scratch(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """One block's buffers for :func:`_hamming` (one set per thread)."""
-    rows = min(height, max(8, BLOCK_WORDS // max(width, 1)))
+    rows = _block_rows(height, width)
     return np.empty((rows, width), np.uint64), np.empty((rows, width), np.uint8)
 
 

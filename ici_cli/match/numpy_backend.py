@@ -280,9 +280,8 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
 @register_backend("numpy")
 def match_numpy(reference: np.ndarray, other: np.ndarray, params: MatchParameters,
                 masks: Masks | None = None) -> MatchResult:
-    from ici_cli.match import concrete_cost
-
-    return match_views_numpy(reference, [other], [1.0], concrete_cost(params, reference, [other]), masks=masks)
+    # ``params.cost`` is concrete here: match_pair chose it for "auto"
+    return match_views_numpy(reference, [other], [1.0], params, masks=masks)
 
 
 def strip_workers(params: MatchParameters, n_strips: int) -> int:
@@ -359,6 +358,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     # the refinement holds every view's float32 grey levels for the strip; its own maps are per cache-sized tile
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
+
     def task(strip):
         """A strip's task: its part of every image (a worker process receives only that) and the rest as is."""
         start, stop, keep_start, keep_stop = strip

@@ -21,6 +21,7 @@ from ici_cli.threads import THREAD_VARIABLES, keep_freed_memory, pin_one_thread
 
 EXECUTORS: dict[str, Callable[..., Iterator[dict]]] = {}
 
+
 def register(name: str):
     def decorate(function):
         EXECUTORS[name] = function
