@@ -46,5 +46,5 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   touch "$stamp"
   echo "setup: done" >&2
 fi
-"$VENV/bin/python" -c 'import open3d, cv2, tifffile, numpy, click, tqdm' \
+"$VENV/bin/python" -c 'import open3d, cv2, tifffile, imagecodecs, numpy, click, tqdm' \
   || { echo "setup: the installed packages do not import; see the error above" >&2; exit 1; }
