@@ -68,19 +68,25 @@ HELP = {
 
 
 def _write_result(out, result) -> dict:
+    from concurrent.futures import ThreadPoolExecutor
+
     import numpy as np
 
     from ici_cli.io.images import write_tiff
     from ici_cli.io.maps import write_map, write_preview
     from ici_cli.match.validity import legend, summary
 
-    write_map(out.path("disparity.tif"), result.disparity, metadata={"units": "px", "invalid": "NaN"})
-    write_tiff(out.path("valid.tif"), result.valid.astype(np.uint8) * 255)
-    if result.validity is not None:
-        write_tiff(out.path("validity.tif"), result.validity, metadata={"bits": legend()})
-    write_map(out.path("score.tif"), result.score, metadata={"meaning": "matching cost at the chosen disparity, 0..1"})
-    write_map(out.path("confidence.tif"), result.confidence)
-    write_preview(out.path("disparity.png"), result.disparity)
+    # the preview (colour map and PNG, in OpenCV without the GIL) is drawn while the maps are compressed
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        preview = pool.submit(write_preview, out.path("disparity.png"), result.disparity)
+        write_map(out.path("disparity.tif"), result.disparity, metadata={"units": "px", "invalid": "NaN"})
+        write_tiff(out.path("valid.tif"), result.valid.astype(np.uint8) * 255)
+        if result.validity is not None:
+            write_tiff(out.path("validity.tif"), result.validity, metadata={"bits": legend()})
+        write_map(out.path("score.tif"), result.score,
+                  metadata={"meaning": "matching cost at the chosen disparity, 0..1"})
+        write_map(out.path("confidence.tif"), result.confidence)
+        preview.result()
     finite = np.isfinite(result.disparity)
     return {
         "size": [int(result.disparity.shape[1]), int(result.disparity.shape[0])],

@@ -153,24 +153,30 @@ def colorize(values: np.ndarray, *, vmin: float | None = None, vmax: float | Non
 
     values = np.asarray(values, dtype=np.float32)
     finite = np.isfinite(values)
+    everywhere = bool(finite.all())  # the usual case: whole-array passes, no masked copies (8 Mpx maps)
     if vmin is None or vmax is None:
-        if finite.any():
-            lo, hi = np.percentile(values[finite], [1, 99])
-        else:
-            lo, hi = 0.0, 1.0
+        sample = values if everywhere else values[finite]
+        lo, hi = np.percentile(sample, [1, 99]) if sample.size else (0.0, 1.0)
         vmin = lo if vmin is None else vmin
         vmax = hi if vmax is None else vmax
     span = max(float(vmax) - float(vmin), 1e-12)
-    scaled = np.zeros(values.shape, np.uint8)
-    scaled[finite] = np.clip((values[finite] - vmin) / span * 255.0, 0, 255).astype(np.uint8)
+    level = values - np.float32(vmin)
+    level *= np.float32(255.0 / span)
+    np.clip(level, 0, 255, out=level)
+    if not everywhere:
+        level[~finite] = 0
+    scaled = level.astype(np.uint8)
     maps = {"turbo": cv2.COLORMAP_TURBO, "viridis": cv2.COLORMAP_VIRIDIS, "gray": None}
     if colormap not in maps:
         raise ValueError(f"unknown colormap {colormap!r}")
     if maps[colormap] is None:
-        rgb = np.repeat(scaled[..., None], 3, axis=2)
+        rgb = cv2.merge([scaled] * 3)
     else:
-        rgb = cv2.cvtColor(cv2.applyColorMap(scaled, maps[colormap]), cv2.COLOR_BGR2RGB)
-    rgb[~finite] = 0
+        # the colour map's table in RGB order, applied once: no BGR → RGB pass over the image
+        table = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], maps[colormap])[:, :, ::-1]
+        rgb = cv2.applyColorMap(scaled, np.ascontiguousarray(table))
+    if not everywhere:
+        rgb[~finite] = 0
     return rgb
 
 
