@@ -55,7 +55,10 @@ def _coordinate(depth, direction, along, vector) -> np.ndarray:
     """``(depth[k, j] · direction[j] + k · along) · vector`` for every trigger k and column j, without the points."""
     vector = np.asarray(vector, np.float64)
     k = np.arange(depth.shape[0], dtype=np.float64)[:, None]
-    return depth * (direction @ vector)[None, :] + k * float(along @ vector)
+    # one fresh (T, W') array, then in place: at 8 million points each fresh array costs more than its sums
+    out = np.multiply(depth, (direction @ vector)[None, :])
+    out += k * float(along @ vector)
+    return out
 
 
 def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification) -> LineScanSurface:
@@ -73,15 +76,16 @@ def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectificatio
         raise ValueError(f"the disparity map is {width} columns wide but the rectification has "
                          f"{rectification.u_virtual.size}")
     ref = rectification.reference_view
-    depth = rectification.stage_depth[None, :] - np.asarray(disparity, np.float64) * (
-        fy * camera.step_mm / rectification.unit_px)
+    depth = np.multiply(disparity, fy * camera.step_mm / rectification.unit_px, dtype=np.float64)
+    np.subtract(rectification.stage_depth[None, :], depth, out=depth)
     # the point at trigger 0 is depth · Rᵀ(x'_j, y'_j, 1) − k·s·t, linear in depth and k: rotate the column's
     # direction once instead of every point (Rᵀ · p for row vectors is p @ R)
     direction = np.stack([(rectification.u_virtual - cu) / f, (rectification.v_virtual[ref] - cv) / fy,
                           np.ones(width)], axis=-1) @ rectification.rotation
     along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)
     plane = camera.stage_plane
-    heights = plane.distance_mm - _coordinate(depth, direction, along, plane.normal)
+    heights = _coordinate(depth, direction, along, plane.normal)
+    np.subtract(plane.distance_mm, heights, out=heights)
     return LineScanSurface(depth, direction, along, heights)
 
 
@@ -136,30 +140,36 @@ def _grid(a: np.ndarray, b: np.ndarray, values: np.ndarray, camera: MultiLineSca
           origin) -> HeightMap:
     """Mean of ``values`` per cell of the (a, b) stage coordinates (mm); NaN in any of the three = no point."""
     spacing = float(spacing_mm or camera.step_mm)
-    ok = np.isfinite(values) & np.isfinite(a) & np.isfinite(b)
+    ok = np.isfinite(values)
+    ok &= np.isfinite(a)
+    ok &= np.isfinite(b)
     if not ok.any():
         raise ValueError("no point has a height")
     # masked reductions and in-place passes instead of copying the valid points out: a 20 000-trigger capture
     # is 8 million points, and every fresh array of that size costs more than the arithmetic on it
     a0 = np.floor(np.min(a, where=ok, initial=np.inf) / spacing) * spacing
     b0 = np.floor(np.min(b, where=ok, initial=np.inf) / spacing) * spacing
-    column = _cell(a, a0, spacing, ok)
-    row = _cell(b, b0, spacing, ok)
+    holes = None if ok.all() else ~ok  # a dense map skips the masked passes
+    column = _cell(a, a0, spacing, holes)
+    row = _cell(b, b0, spacing, holes)
     shape = (int(row.max()) + 1, int(column.max()) + 1)
     row *= shape[1]
     row += column
-    row[~ok] = shape[0] * shape[1]  # one extra bin gathers what has no point, dropped below
-    total = np.bincount(row, weights=np.where(ok, values, 0.0), minlength=shape[0] * shape[1] + 1)[:-1]
+    if holes is not None:
+        row[holes] = shape[0] * shape[1]  # one extra bin gathers what has no point, dropped below
+        values = np.where(holes, 0.0, values)
+    total = np.bincount(row, weights=values, minlength=shape[0] * shape[1] + 1)[:-1]
     count = np.bincount(row, minlength=shape[0] * shape[1] + 1)[:-1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        grid = np.where(count > 0, total / count, np.nan).reshape(shape)
-    return HeightMap(grid.astype(np.float32), float(a0), float(b0), spacing, origin, basis)
+    grid = np.full(shape[0] * shape[1], np.nan, np.float32)
+    np.divide(total, count, out=grid, where=count > 0, casting="unsafe")  # the mean in float64, stored as float32
+    return HeightMap(grid.reshape(shape), float(a0), float(b0), spacing, origin, basis)
 
 
-def _cell(coordinate: np.ndarray, start: float, spacing: float, ok: np.ndarray) -> np.ndarray:
-    """Index of the nearest cell centre (int64), 0 where ``ok`` is False."""
+def _cell(coordinate: np.ndarray, start: float, spacing: float, holes: np.ndarray | None) -> np.ndarray:
+    """Index of the nearest cell centre (int64), 0 where ``holes`` (None: nowhere) is True."""
     x = np.subtract(coordinate, start)
     x /= spacing
     np.rint(x, out=x)
-    x[~ok] = 0
+    if holes is not None:
+        x[holes] = 0
     return x.astype(np.int64)

@@ -45,8 +45,10 @@ def write_point_cloud(path, points: np.ndarray, colours: np.ndarray | None = Non
     points = np.asarray(points).reshape(-1, 3)
     keep = np.all(np.isfinite(points), axis=1)
     if colours is not None:
-        colours = np.asarray(colours).reshape(-1, 3)[keep]
-    points = points[keep]
+        colours = np.asarray(colours).reshape(-1, 3)
+    if not keep.all():  # (a copy of 8 million points costs a tenth of a second)
+        points = points[keep]
+        colours = None if colours is None else colours[keep]
     if points.shape[0] == 0:
         raise ValueError("no valid point to write (every disparity is invalid or below the confidence threshold)")
     if Path(path).suffix.lower() == ".ply" and not ascii and voxel_mm <= 0 and outliers is None:
@@ -75,10 +77,13 @@ def _write_binary_ply(path, points: np.ndarray, colours: np.ndarray | None) -> i
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if colours is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    vertices = np.empty(points.shape[0], np.dtype(fields))
-    for axis, name in enumerate("xyz"):
-        vertices[name] = points[:, axis]
-    if colours is not None:
+    if colours is None and points.dtype == np.dtype("<f4") and points.flags.c_contiguous:
+        vertices = points  # already the records' layout: three little-endian float32 per point
+    else:
+        vertices = np.empty(points.shape[0], np.dtype(fields))
+        for axis, name in enumerate("xyz"):
+            vertices[name] = points[:, axis]
+    if colours is not None:  # (vertices is the structured array here)
         rgb = np.clip(np.round(np.asarray(colours, np.float32) * 255), 0, 255).astype(np.uint8)
         for axis, name in enumerate(("red", "green", "blue")):
             vertices[name] = rgb[:, axis]

@@ -18,6 +18,12 @@ import click
 from ici_cli.cli.common import ListOf, choose_rig, emit, overwrite_option, run_into_folder
 
 
+def _bounds(reduce, points) -> list[float]:
+    """``reduce`` (np.fmin or np.fmax, which skip NaN) of each coordinate of points (N, 3), mm to 3 decimals:
+    one pass per column, where nanmin copies the points to replace their NaN."""
+    return [round(float(reduce.reduce(points[:, axis])), 3) for axis in range(points.shape[1])]
+
+
 def _rectified_calibrated(match: Path, stack: str | None) -> bool:
     """Whether the matched stack was rectified with the calibration (False for `ici rectify --uncalibrated`):
     from the stack's rectified.json (--stack, or the one the match took its baselines from)."""
@@ -102,7 +108,8 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                 camera = next(iter(calibration.line_scan_cameras.values()))
                 rect = plan(camera, calibrated=_rectified_calibrated(match, stack))
                 try:
-                    surface = line_scan_surface(disparity, rect).masked(keep)
+                    # NaN where no point is kept: it carries through to the depths and heights
+                    surface = line_scan_surface(np.where(keep, disparity, np.float32(np.nan)), rect)
                 except ValueError as exc:
                     raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
                 # float32 is what the PLY stores (0.03 µm steps at 300 mm) and halves the largest array
@@ -174,8 +181,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         flat = points.reshape(-1, 3)
         results.update({"points": count, "mode": "line-scan" if line_scan else "pinhole",
                         "frame": "camera at trigger 0" if line_scan else (frame or "reference camera"),
-                        "bounds_mm": [np.nanmin(flat, axis=0).astype(np.float64).round(3).tolist(),
-                                      np.nanmax(flat, axis=0).astype(np.float64).round(3).tolist()]})
+                        "bounds_mm": [_bounds(np.fmin, flat), _bounds(np.fmax, flat)]})
         return results
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
