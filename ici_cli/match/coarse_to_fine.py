@@ -120,7 +120,10 @@ def normalised(image: np.ndarray, sigma: float) -> np.ndarray:
     g = grey(image)
     centred = g - cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
     contrast = cv2.GaussianBlur(centred * centred, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-    return centred / np.sqrt(contrast + CONTRAST_FLOOR ** 2)
+    contrast += np.float32(CONTRAST_FLOOR ** 2)  # in place: these are whole strips of megapixels
+    np.sqrt(contrast, out=contrast)
+    centred /= contrast
+    return centred
 
 
 #: the cubic B-spline's interpolation prefilter, √3·z^|k| with z = √3 − 2, truncated where |z|^k < 1e-4
@@ -140,22 +143,27 @@ def _spline_rows(image: np.ndarray) -> tuple[np.ndarray, ...]:
 
     coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
                                 borderType=cv2.BORDER_REFLECT)
-    c = cv2.copyMakeBorder(coefficients, 0, 0, 1, 2, cv2.BORDER_REPLICATE)
-    c0, c1, c2, c3 = c[:, :-3], c[:, 1:-2], c[:, 2:-1], c[:, 3:]
-    # the uniform cubic B-spline's basis matrix applied to the taps x − 1 … x + 2
-    return tuple(np.ascontiguousarray(a, np.float32).reshape(-1) for a in (
-        (c0 + 4.0 * c1 + c2) / 6.0, (c2 - c0) / 2.0, (c0 - 2.0 * c1 + c2) / 2.0, (c3 - c0) / 6.0 + (c1 - c2) / 2.0))
+    # the uniform cubic B-spline's basis matrix applied to the taps x − 1 … x + 2, each row of it one 4-tap
+    # filter (OpenCV's, in one pass each instead of NumPy's temporaries; replicated edges)
+    return tuple(cv2.filter2D(coefficients, -1, tap[None, :], anchor=(1, 0),
+                              borderType=cv2.BORDER_REPLICATE).reshape(-1) for tap in _BASIS)
 
 
-def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int):
-    """Values and x-derivatives of an image (``_spline_rows``) at columns ``x`` (H, W) of each row.
+#: the four polynomial coefficients of an interval from the spline coefficients at x − 1, x, x + 1, x + 2
+_BASIS = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], np.float32) / np.float32(6)
+
+
+def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int, *,
+                   slopes: bool = True):
+    """Values and x-derivatives (None unless ``slopes``) of an image (``_spline_rows``) at columns ``x`` (H, W)
+    of each row.
 
     Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
     (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
     pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated)."""
     x0 = np.clip(np.floor(x), 0, width - 1)
     t = x - x0
-    index = row_starts + x0.astype(np.int32)
+    index = row_starts + x0.astype(np.intp)  # (NumPy's take converts any other index type first)
     a0, a1, a2, a3 = (np.take(a, index) for a in spline)
     value = a3 * t
     value += a2
@@ -163,6 +171,8 @@ def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np
     value += a1
     value *= t
     value += a0
+    if not slopes:
+        return value, None
     slope = a3 * (3.0 * t)
     slope += 2.0 * a2
     slope *= t
@@ -170,8 +180,11 @@ def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np
     return value, slope
 
 
-#: pixels per tile of the refinement: its two dozen float32 maps then stay in the processor's cache
+#: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile)
 TILE_PIXELS = 1 << 17
+#: pixels per block of rows in which a tile's views are sampled and summed: the dozen float32 temporaries of a
+#: view's samples then stay in the core's own cache (a tile at once is 2.2× slower, bound by the shared cache)
+BLOCK_PIXELS = 1 << 14
 
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
@@ -238,7 +251,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     h, w = disparity.shape
     ref = reference
     splines = [_spline_rows(o) for o in others]
-    row_starts = (np.arange(h, dtype=np.int32) * w)[:, None]
+    row_starts = (np.arange(h, dtype=np.intp) * w)[:, None]
     # a view whose every possible sample lies inside the image needs no mask (most tiles of a long capture)
     reach = [(first_column - max(low * b, high * b), first_column + w - 1 - min(low * b, high * b))
              for b in baselines]
@@ -256,28 +269,35 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
     best = d.copy()
     best_fit = None
+    rows = max(1, BLOCK_PIXELS // max(w, 1))
+    blocks = [slice(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
     for iteration in range(iterations + 1):
+        last = iteration == iterations  # the last pass only judges the fit: no derivatives
         totals = [[np.zeros((h, w), np.float32) for _ in range(4)] for _ in sides]
-        for k, b in enumerate(baselines):
-            x = local - d * np.float32(b)  # the view's column, in this tile
-            value, slope = _spline_sample(splines[k], row_starts, x, w)
-            r = value
-            r -= ref
-            # J = ∂r/∂d = −b · ∂I_k/∂x at x − d·b: the exact derivative of the interpolated residual
-            j = slope
-            j *= -np.float32(b)
-            jj, jr, rr, n = totals[side_of[k]]
-            if whole[k]:
-                n += 1.0
-            else:
-                x += np.float32(first_column)  # … in the image: the view sees nothing outside it
-                inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
-                r *= inside
-                j *= inside
-                n += inside
-            jj += j * j
-            jr += j * r
-            rr += r * r
+        for block in blocks:
+            for k, b in enumerate(baselines):
+                x = local - d[block] * np.float32(b)  # the view's column, in this tile
+                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
+                r = value
+                r -= ref[block]
+                jj, jr, rr, n = (total[block] for total in totals[side_of[k]])
+                if whole[k]:
+                    n += 1.0
+                else:
+                    x += np.float32(first_column)  # … in the image: the view sees nothing outside it
+                    inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
+                    r *= inside
+                    n += inside
+                rr += r * r
+                if last:
+                    continue
+                # J = ∂r/∂d = −b · ∂I_k/∂x at x − d·b: the exact derivative of the interpolated residual
+                j = slope
+                j *= -np.float32(b)
+                if not whole[k]:
+                    j *= inside
+                jj += j * j
+                jr += j * r
         # how well the disparity fits right at each pixel (a window of σ 1 px; the better side where one
         # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
         # next to them towards the other surface, where the start (the regularised coarse match) fits better
