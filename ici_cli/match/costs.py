@@ -141,8 +141,7 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
                   window: tuple[int, int] = (9, 7), out: np.ndarray | None = None,
                   cache: dict | None = None) -> np.ndarray:
     """Census cost volume (H, W, n) uint8 for whole-pixel ``shifts``: Hamming distance scaled to 0..COST_MAX."""
-    reference = np.asarray(reference, np.float32)
-    other = np.asarray(other, np.float32)
+    reference, other = census_image(reference), census_image(other)
     h, w = reference.shape
     bits = window[0] * window[1] - 1
     lut = np.round(np.arange(bits + 1) * (COST_MAX / bits)).astype(np.uint8)
@@ -195,7 +194,7 @@ def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
 
 @register_cost("census")
 def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None):
-    return census_volume(grey(reference), grey(other), shifts, window=window, out=out, cache=cache)
+    return census_volume(census_image(reference), census_image(other), shifts, window=window, out=out, cache=cache)
 
 
 @register_cost("ad_census")
@@ -211,7 +210,7 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     """
     import cv2
 
-    grey_ref, grey_other = grey(reference), grey(other)
+    grey_ref, grey_other = census_image(reference), census_image(other)
     h, w = grey_ref.shape
     bits = window[0] * window[1] - 1
     half = COST_MAX / 2
@@ -257,6 +256,13 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
 
     in_two_threads(fill, range(len(shifts)))
     return volume
+
+
+def census_image(image: np.ndarray) -> np.ndarray:
+    """The grey image a census compares: an 8-bit grey image as it is (the census rounds to 8 bits anyway, so a
+    float copy would only be rounded back), anything else through :func:`grey`."""
+    image = np.asarray(image)
+    return image if image.dtype == np.uint8 and image.ndim == 2 else grey(image)
 
 
 def grey(image: np.ndarray) -> np.ndarray:
