@@ -96,6 +96,33 @@ def test_simulated_stereo_rig(tmp_path):
     assert abs(baseline / true.rigs["stereo"].baseline_mm("main") - 1) < 0.001  # baseline within 0.1 %
 
 
+def test_a_chessboard_listed_from_its_opposite_corner_in_one_camera_is_kept():
+    # a chessboard has no up: OpenCV may list one camera's corners from the opposite corner of the board. The
+    # pair calibration tries such a frame with that order reversed instead of dropping it; the truth is the
+    # stereo sample's baseline (sample_data/stereo/calibration.json, 100 mm)
+    from ici_cli.calibrate.boards import Detection
+    from ici_cli.calibrate.pinhole import calibrate_camera, calibrate_pair
+    from tests.conftest import REPO
+
+    images = REPO / "sample_data" / "stereo" / "calibration_images"
+    board = Chessboard((9, 6), 30.0)
+    found = {cam: {p.stem.split("_")[1]: board.detect(read_image(p)) for p in sorted(images.glob(f"{cam}_*.png"))}
+             for cam in ("left", "right")}
+    found = {cam: {k: d for k, d in views.items() if d is not None} for cam, views in found.items()}
+    left, right = (calibrate_camera(found[cam]).camera for cam in ("left", "right"))
+    plain, rejected, _, _ = calibrate_pair(found["left"], found["right"], left, right)
+    assert not rejected
+    frame = plain.frames[len(plain.frames) // 2]
+    turned = dict(found["right"])
+    d = turned[frame]
+    turned[frame] = Detection(d.pixels[::-1].copy(), d.points, d.ids, d.image_size)
+    result, rejected, _, _ = calibrate_pair(found["left"], turned, left, right)
+    assert frame in result.frames and not rejected
+    assert result.baseline_mm == pytest.approx(plain.baseline_mm, rel=1e-9)
+    true = read_calibration(REPO / "sample_data" / "stereo" / "calibration.json").rigs["stereo"].baseline_mm("main")
+    assert abs(result.baseline_mm / true - 1) < 0.001
+
+
 def _model_error_px(estimated, true_camera, board_points, poses):
     """Reprojection error of the estimated model on noise-free corners of the true views (poses refit)."""
     import cv2

@@ -226,6 +226,7 @@ def calibrate_pair(reference: dict[str, Detection], other: dict[str, Detection],
         return rms, K1, D1, K2, D2, R, T, per_view.reshape(len(names), 2)
 
     names = list(frames)
+    turned: dict[str, tuple[Detection, Detection]] = {}  # frames tried with the other view's corners turned
     while True:
         rms, _, _, _, _, R, T, per_view = run(names, cv2.CALIB_FIX_INTRINSIC, reference_camera, other_camera)
         view_rms = np.sqrt((per_view**2).mean(axis=1))
@@ -233,8 +234,21 @@ def calibrate_pair(reference: dict[str, Detection], other: dict[str, Detection],
         limit = max(reject_factor * float(np.median(view_rms)), reject_floor_px)
         if view_rms[worst] <= limit or len(names) <= min_views:
             break
-        rejected[names[worst]] = f"stereo reprojection error {view_rms[worst]:.2f} px > {limit:.2f} px"
+        frame = names[worst]
+        if frame not in turned:
+            # a chessboard has no up: one camera may list its corners from the opposite corner of the board
+            # (the grid turned by 180°, a frame off by tens of pixels); tried once with the order reversed
+            a, b = pairs[frame]
+            turned[frame] = pairs[frame]
+            pairs[frame] = (a, Detection(np.ascontiguousarray(b.pixels[::-1]), b.points, b.ids, b.image_size))
+            continue
+        pairs[frame] = turned[frame]  # turning did not fit either
+        rejected[frame] = f"stereo reprojection error {view_rms[worst]:.2f} px > {limit:.2f} px"
         names.pop(worst)
+    kept_turned = [f for f in names if f in turned]
+    if kept_turned:
+        log.info("frames %s: the other camera's chessboard corners taken in reverse order (the board turned by "
+                 "180° between the detections)", ", ".join(kept_turned))
     result = PairCalibration(Pose(R, T.ravel()), float(rms), {n: float(e) for n, e in zip(names, view_rms)}, names)
     cam_a, cam_b = reference_camera, other_camera
     if joint:
