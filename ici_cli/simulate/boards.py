@@ -9,7 +9,7 @@ import numpy as np
 from ici_cli import progress
 
 from ici_cli.rig import Pose
-from ici_cli.simulate.render import Material, Scene, quad, render_pinhole, to_uint8
+from ici_cli.simulate.render import Material, Scene, quad, render_box, to_uint8
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,32 @@ class Checkerboard:
         edges = [a + s * (b - a) for a, b in zip(corners[:-1], corners[1:])]
         points = np.concatenate(edges)
         return world_from_board.apply(np.column_stack([points, np.zeros(len(points))]))
+
+    def radiance(self, world_from_board: Pose, origin: np.ndarray, directions: np.ndarray,
+                 lighting: Scene) -> np.ndarray:
+        """Radiance (N,) of world-frame rays from ``origin`` that meet the board alone (0 where they miss it):
+        the printed pattern of :meth:`add_to`'s material under the ``lighting`` scene's light, intersected
+        with the board's plane in closed form (a ray cast per sample would cost several times more)."""
+        R, t = world_from_board.R, world_from_board.t
+        along = np.asarray(directions, np.float64) @ R  # each ray's direction in the board frame
+        start = R.T @ (np.asarray(origin, np.float64) - t)  # the rays' origin in the board frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            distance = -start[2] / along[:, 2]  # to the board's face, z = 0
+        m = self.square_mm
+        x = (start[0] + distance * along[:, 0]) / m  # board coordinates in squares
+        y = (start[1] + distance * along[:, 1]) / m
+        columns, rows = self.squares
+        # the printed board: the squares and a margin of one square around them
+        on_board = np.isfinite(distance) & (distance > 0) & (x >= -1) & (x < columns + 1) & (y >= -1) & (y < rows + 1)
+        dark = (np.floor(x) + np.floor(y)) % 2 == 0
+        dark &= (x >= 0) & (x < columns) & (y >= 0) & (y < rows)
+        albedo = np.where(dark, 0.08, 0.92)  # the Scene's "checker" material
+        light = lighting.light_direction / np.linalg.norm(lighting.light_direction)
+        # Lambertian, two-sided (the normal turned towards the viewer), as Scene.shade
+        n_dot_l = float(R[:, 2] @ light)
+        diffuse = np.clip(np.where(along[:, 2] > 0, n_dot_l, -n_dot_l), 0, None)
+        shade = lighting.ambient + (1 - lighting.ambient) * diffuse
+        return np.where(on_board, albedo * shade, 0.0).astype(np.float32)
 
     def add_to(self, scene: Scene, world_from_board: Pose) -> int:
         """Add the board (with margin) to a scene at a pose; returns its geometry id."""
@@ -109,24 +135,29 @@ def board_poses(rng: np.random.Generator, board: Checkerboard, *, count: int, di
 
 def render_board_views(board: Checkerboard, poses: list[Pose], cameras: dict, camera_poses: dict[str, Pose],
                        rng: np.random.Generator, *, noise: float, seed: int, samples: int = 2,
+                       edge_samples: int = 8,
                        folder: str = "calibration_images") -> dict[str, np.ndarray]:
     """Render each board pose into each camera; returns images keyed ``folder/CAMERA_NN.png``.
+
+    Pixels an edge of the board crosses are rendered with ``edge_samples``² samples (the rest with ``samples``²):
+    the corners are what calibration measures, and few point samples per pixel shift them (see render_pinhole).
 
     ``camera_poses`` are camera_from_world; the board is rendered alone in front of a black
     background (its white margin separates it, as on a real capture against a dark room).
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    lighting = Scene()  # the scenes' default light and ambient share
+
     def render_one(index: int) -> dict[str, np.ndarray]:
         # the board alone against a black background: only the pixels its outline can reach are cast
-        scene = Scene(seed=seed + index)
-        board.add_to(scene, poses[index])
         outline = board.outline(poses[index])
         images = {}
         for name, camera in cameras.items():
             box = _bounding_box(camera, camera_poses[name].apply(outline))
-            images[name] = render_pinhole(scene, camera, camera_poses[name], samples=samples, with_depth=False,
-                                          box=box)[0]
+            images[name] = render_box(lambda origin, directions: board.radiance(poses[index], origin, directions,
+                                                                                lighting),
+                                      camera, camera_poses[name], box, samples=samples, edge_samples=edge_samples)
         return images
 
     # Open3D and most NumPy kernels release the GIL: two threads use both cores

@@ -317,6 +317,72 @@ def pinhole_rays(camera, pose: Pose, *, samples: int = 1):
     return pose.centre, camera_rays(camera, samples=samples) @ pose.R  # R^T d, row-vector form
 
 
+def pixel_rays(camera, columns: np.ndarray, rows: np.ndarray, samples: int) -> np.ndarray:
+    """Camera-frame unit rays of ``samples`` × ``samples`` points spread over each given pixel (column, row),
+    pixel-major (N·samples², 3).
+
+    Within a pixel the undistorted coordinates are the pixel centre's (:func:`camera_rays`) plus the local
+    derivative of the map (central differences to the neighbouring centres) times the offset: the distortion
+    field is smooth, so the rays reproject within 2e-5 px of their points (the sample's lens and one with strong
+    k2), where inverting the distortion at every point (Newton) would cost more than the rendering."""
+    width, height = camera.image_size
+    centre = camera_rays(camera, samples=1).reshape(height, width, 3)
+    xy = centre[..., :2] / centre[..., 2:]
+    c = np.asarray(columns, np.intp)
+    r = np.asarray(rows, np.intp)
+    left, right = np.maximum(c - 1, 0), np.minimum(c + 1, width - 1)
+    up, down = np.maximum(r - 1, 0), np.minimum(r + 1, height - 1)
+    per_u = (xy[r, right] - xy[r, left]) / (right - left)[:, None]
+    per_v = (xy[down, c] - xy[up, c]) / (down - up)[:, None]
+    offsets = (np.arange(samples) + 0.5) / samples - 0.5
+    du, dv = (a.ravel() for a in np.meshgrid(offsets, offsets))
+    points = xy[r, c][:, None, :] + du[None, :, None] * per_u[:, None, :] + dv[None, :, None] * per_v[:, None, :]
+    rays = np.concatenate([points.reshape(-1, 2), np.ones((points.shape[0] * points.shape[1], 1))], axis=1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    return rays
+
+
+#: radiance difference (0..1) between a pixel's samples, or between it and a neighbour, that marks an edge
+EDGE_SPREAD = 0.02
+
+
+def render_box(radiance, camera, pose: Pose, box: tuple[int, int, int, int], *, samples: int = 2,
+               edge_samples: int = 0) -> np.ndarray:
+    """Radiance image (H, W) of the pixels inside ``box`` = (x0, y0, x1, y1), black outside it, averaged over
+    samples² points per pixel; ``radiance(origin, directions)`` gives the radiance (N,) of world-frame rays.
+
+    ``edge_samples``: pixels near an edge (their samples disagree, or a neighbour's mean differs from their own:
+    an edge running between the samples' rows shows only so) are rendered again with edge_samples² points. A
+    sensor integrates light over the pixel; a few point samples place an edge in steps of 1/samples px, which
+    moves each corner of a calibration board by a few hundredths of a pixel in a pattern that follows the
+    board's pose (a board lying on a stage at 1–3° to the sensor came out tilted by 0.02°, its transport 0.018°).
+    """
+    width, height = camera.image_size
+    x0, y0, x1, y1 = box
+    image = np.zeros((height, width), np.float32)
+    if x1 <= x0 or y1 <= y0:
+        return image
+    s2 = samples * samples
+    rays = camera_rays(camera, samples=samples).reshape(height, width, s2, 3)[y0:y1, x0:x1].reshape(-1, 3)
+    per_sample = np.asarray(radiance(pose.centre, rays @ pose.R), np.float32).reshape(y1 - y0, x1 - x0, s2)
+    image[y0:y1, x0:x1] = per_sample.mean(axis=2)
+    if edge_samples > samples:
+        import cv2
+
+        block = np.ones((3, 3), np.uint8)
+        mean = image[y0:y1, x0:x1]
+        edge = ((per_sample.max(axis=2) - per_sample.min(axis=2) > EDGE_SPREAD)
+                | (cv2.dilate(mean, block) - cv2.erode(mean, block) > EDGE_SPREAD))
+        rows, columns = np.nonzero(edge)
+        e2 = edge_samples * edge_samples
+        chunk = max(1, (1 << 21) // e2)  # pixels per batch of rays (~50 MB)
+        for start in range(0, rows.size, chunk):
+            r, c = rows[start: start + chunk] + y0, columns[start: start + chunk] + x0
+            fine = radiance(pose.centre, pixel_rays(camera, c, r, edge_samples) @ pose.R)
+            image[r, c] = np.asarray(fine, np.float32).reshape(-1, e2).mean(axis=1)
+    return image
+
+
 def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2, with_depth: bool = True,
                    box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Radiance (H, W) in 0..1 (averaged over samples²) and depth Z (H, W) in mm along the optical axis.
@@ -325,17 +391,11 @@ def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2, with_d
     ``box`` = (x0, y0, x1, y1) renders only those pixels (the rest is black): for a scene known to lie
     inside it, such as a lone calibration board, this is the same image at a fraction of the cost.
     """
+    if box is not None and not with_depth:
+        return render_box(lambda origin, directions: scene.render(origin, directions)[0], camera, pose, box,
+                          samples=samples), None
     width, height = camera.image_size
     s2 = samples * samples
-    if box is not None and not with_depth:
-        x0, y0, x1, y1 = box
-        image = np.zeros((height, width), np.float32)
-        if x1 <= x0 or y1 <= y0:
-            return image, None
-        rays = camera_rays(camera, samples=samples).reshape(height, width, s2, 3)[y0:y1, x0:x1].reshape(-1, 3)
-        radiance, _ = scene.render(pose.centre, rays @ pose.R)
-        image[y0:y1, x0:x1] = radiance.reshape(y1 - y0, x1 - x0, s2).mean(axis=2)
-        return image, None
     origin, directions = pinhole_rays(camera, pose, samples=samples)
     radiance, _ = scene.render(origin, directions)
     image = radiance.reshape(height, width, s2).mean(axis=2)
