@@ -208,9 +208,9 @@ def _transport_error_deg(tmp_path_factory, skew, t3):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the target is 0.01°; over 3 skews × 3 seeds we measure 0.004–0.019° "
-                                        "(0.001–0.012° with the true intrinsics: the estimated intrinsics carry most "
-                                        "of it), see docs/benchmarks.md")
+@pytest.mark.xfail(strict=False, reason="the target is 0.01°: met on these three rigs (0.005°, 0.009°, 0.003°) and "
+                                        "on 8 of 9 over 3 seeds (0.001–0.010°), not on 3 of the benchmark's 5 rigs "
+                                        "(0.011–0.014°; within 0.007° with the true intrinsics), docs/benchmarks.md")
 @pytest.mark.parametrize("skew, t3", SWEEP)
 def test_simulated_transport_direction_target(tmp_path_factory, skew, t3):
     assert _transport_error_deg(tmp_path_factory, skew, t3) < 0.01  # the target
