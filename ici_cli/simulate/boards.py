@@ -9,7 +9,7 @@ import numpy as np
 from ici_cli import progress
 
 from ici_cli.rig import Pose
-from ici_cli.simulate.render import Material, Scene, quad, render_box, to_uint8
+from ici_cli.simulate.render import Scene, render_box, to_uint8
 
 
 @dataclass(frozen=True)
@@ -55,8 +55,8 @@ class Checkerboard:
     def radiance(self, world_from_board: Pose, origin: np.ndarray, directions: np.ndarray,
                  lighting: Scene) -> np.ndarray:
         """Radiance (N,) of world-frame rays from ``origin`` that meet the board alone (0 where they miss it):
-        the printed pattern of :meth:`add_to`'s material under the ``lighting`` scene's light, intersected
-        with the board's plane in closed form (a ray cast per sample would cost several times more)."""
+        the printed squares (0.08 / 0.92) and their white margin under the ``lighting`` scene's light, the ray
+        intersected with the board's plane in closed form (a ray cast per sample would cost several times more)."""
         R, t = world_from_board.R, world_from_board.t
         along = np.asarray(directions, np.float64) @ R  # each ray's direction in the board frame
         start = R.T @ (np.asarray(origin, np.float64) - t)  # the rays' origin in the board frame
@@ -70,24 +70,13 @@ class Checkerboard:
         on_board = np.isfinite(distance) & (distance > 0) & (x >= -1) & (x < columns + 1) & (y >= -1) & (y < rows + 1)
         dark = (np.floor(x) + np.floor(y)) % 2 == 0
         dark &= (x >= 0) & (x < columns) & (y >= 0) & (y < rows)
-        albedo = np.where(dark, 0.08, 0.92)  # the Scene's "checker" material
+        albedo = np.where(dark, 0.08, 0.92)
         light = lighting.light_direction / np.linalg.norm(lighting.light_direction)
         # Lambertian, two-sided (the normal turned towards the viewer), as Scene.shade
         n_dot_l = float(R[:, 2] @ light)
         diffuse = np.clip(np.where(along[:, 2] > 0, n_dot_l, -n_dot_l), 0, None)
         shade = lighting.ambient + (1 - lighting.ambient) * diffuse
         return np.where(on_board, albedo * shade, 0.0).astype(np.float32)
-
-    def add_to(self, scene: Scene, world_from_board: Pose) -> int:
-        """Add the board (with margin) to a scene at a pose; returns its geometry id."""
-        w, h = self.size_mm
-        m = self.square_mm
-        corners = np.array([[-m, -m, 0], [w - m, -m, 0], [w - m, h - m, 0], [-m, h - m, 0]])
-        vertices, faces = quad(world_from_board.apply(corners))
-        material = Material(albedo=0.9, contrast=0.0, pattern="checker", feature_mm=m / 4,
-                            local_from_world=world_from_board.inverse(), square_mm=m,
-                            squares=self.squares)
-        return scene.add(vertices, faces, material)
 
 
 def _bounding_box(camera, points_camera: np.ndarray, margin: int = 3) -> tuple[int, int, int, int]:

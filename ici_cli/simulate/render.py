@@ -37,9 +37,9 @@ class Material:
     ``albedo`` is the mean reflectance (0..1); ``contrast`` the amplitude of the solid noise around it
     (0 = uniform, which is what makes a thin structure unmatchable along its length); ``feature_mm``
     the size of the finest noise feature. ``pattern`` adds a deterministic layer drawn in the
-    material's local frame (``local_from_world``): ``checker`` (board squares of ``square_mm`` over
-    ``squares`` = (columns, rows), white margin around) or ``lines`` (paint stripes: ``segments`` as
-    (x0, y0, x1, y1) in local mm, ``line_width_mm`` wide).
+    material's local frame (``local_from_world``): ``lines`` (paint stripes: ``segments`` as
+    (x0, y0, x1, y1) in local mm, ``line_width_mm`` wide). (Calibration boards are rendered apart, in closed
+    form: ``ici_cli.simulate.boards``.)
     """
 
     albedo: float = 0.5
@@ -47,8 +47,6 @@ class Material:
     feature_mm: float = 1.0
     pattern: str = "none"
     local_from_world: Pose | None = None
-    square_mm: float = 0.0
-    squares: tuple[int, int] = (0, 0)
     segments: tuple[tuple[float, float, float, float], ...] = ()
     line_width_mm: float = 0.0
     paint_albedo: float = 0.9
@@ -175,9 +173,7 @@ class Scene:
             if material.pattern != "none":
                 pose = material.local_from_world
                 local = points @ pose.R.T.astype(np.float32) + pose.t.astype(np.float32) if pose else points
-                if material.pattern == "checker":
-                    value = _checker(local, material)
-                elif material.pattern == "lines":
+                if material.pattern == "lines":
                     paint = np.zeros(sel.size, bool)
                     for x0, y0, x1, y1 in material.segments:
                         paint |= _near_segment(local[:, 0], local[:, 1], x0, y0, x1, y1,
@@ -199,17 +195,6 @@ class Scene:
     def render(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, Hits]:
         hits = self.cast(origins, directions)
         return self.shade(hits, directions), hits
-
-
-def _checker(local: np.ndarray, material: Material) -> np.ndarray:
-    """Board squares: black 0.08 / white 0.92 within the squares, white margin of one square outside."""
-    square = material.square_mm
-    columns, rows = material.squares
-    x = local[:, 0] / square
-    y = local[:, 1] / square
-    inside = (x >= 0) & (x < columns) & (y >= 0) & (y < rows)
-    dark = ((np.floor(x) + np.floor(y)) % 2 == 0) & inside
-    return np.where(dark, 0.08, 0.92).astype(np.float32)
 
 
 def _near_segment(x, y, x0, y0, x1, y1, half_width):
@@ -383,17 +368,12 @@ def render_box(radiance, camera, pose: Pose, box: tuple[int, int, int, int], *, 
     return image
 
 
-def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2, with_depth: bool = True,
-                   box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+def render_pinhole(scene: Scene, camera, pose: Pose, *, samples: int = 2,
+                   with_depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Radiance (H, W) in 0..1 (averaged over samples²) and depth Z (H, W) in mm along the optical axis.
 
     Depth is cast once through each pixel centre (NaN where nothing is hit); None without ``with_depth``.
-    ``box`` = (x0, y0, x1, y1) renders only those pixels (the rest is black): for a scene known to lie
-    inside it, such as a lone calibration board, this is the same image at a fraction of the cost.
     """
-    if box is not None and not with_depth:
-        return render_box(lambda origin, directions: scene.render(origin, directions)[0], camera, pose, box,
-                          samples=samples), None
     width, height = camera.image_size
     s2 = samples * samples
     origin, directions = pinhole_rays(camera, pose, samples=samples)
