@@ -24,7 +24,8 @@ from ici_cli import __version__
 from ici_cli.io.atomic import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
-_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "tifffile", "imagecodecs", "open3d-cpu", "open3d", "click", "tqdm")
+_LIBRARIES = ("numpy", "opencv-contrib-python-headless", "tifffile", "imagecodecs", "open3d-cpu", "open3d", "click",
+              "tqdm")
 
 log = logging.getLogger(__name__)
 
