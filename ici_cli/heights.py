@@ -32,11 +32,6 @@ class LineScanSurface:
     along: np.ndarray      # (3,) camera-frame shift per trigger, mm (X_0 = X_k − k·s·t)
     heights: np.ndarray    # (T, W') mm above the stage plane (NaN = no point)
 
-    def masked(self, keep: np.ndarray) -> "LineScanSurface":
-        """The same surface with no point where ``keep`` (T, W') is False."""
-        return LineScanSurface(np.where(keep, self.depth, np.nan), self.direction, self.along,
-                               np.where(keep, self.heights, np.nan))
-
     def points(self, dtype=np.float64) -> np.ndarray:
         """(T, W', 3) points in mm; rows with no point are NaN in all three coordinates."""
         triggers = self.depth.shape[0]

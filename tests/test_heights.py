@@ -69,7 +69,7 @@ def test_the_height_map_from_the_surface_is_the_one_from_its_points(rig):
     disparity = rng.uniform(0, 1.5, (300, rect.u_virtual.size))
     disparity[rng.random(disparity.shape) < 0.1] = np.nan
     keep = rng.random(disparity.shape) > 0.05
-    surface = line_scan_surface(disparity, rect).masked(keep)
+    surface = line_scan_surface(np.where(keep, disparity, np.nan), rect)  # as the export masks it
     points = surface.points()
     expected = height_map(points, surface.heights, camera)
     got = surface_height_map(surface, camera)

@@ -61,6 +61,10 @@ def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int
     return a, b
 
 
+#: pixels per block of rows of the census transform
+CENSUS_BLOCK_PIXELS = 1 << 17
+
+
 def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.ndarray:
     """Census bits of every pixel, packed into uint64, shape (H, W).
 
@@ -98,10 +102,6 @@ def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.
                 bit += 1
         out[r0: r0 + n] = packed.transpose(1, 2, 0)
     return out.view("<u8")[:, :, 0]
-
-
-#: pixels per block of rows of the census transform
-CENSUS_BLOCK_PIXELS = 1 << 17
 
 
 def shift_columns(image: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +194,7 @@ def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
 
 @register_cost("census")
 def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None):
-    return census_volume(census_image(reference), census_image(other), shifts, window=window, out=out, cache=cache)
+    return census_volume(reference, other, shifts, window=window, out=out, cache=cache)
 
 
 @register_cost("ad_census")
