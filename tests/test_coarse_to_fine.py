@@ -115,6 +115,20 @@ def test_a_gain_between_views_does_not_bias_the_refinement():
     assert np.median(np.abs(result.disparity - truth)[10:-10, 20:-20]) < 0.01
 
 
+def test_noise_on_a_faint_texture_does_not_hold_the_refinement_at_its_start():
+    """A plane half-way between two coarse labels (1.375 px: 5.5 labels of 0.25), seen by 9 views of a faint
+    texture (a fifth of the contrast) with noise of 2 grey levels. A view's own noisy slope squared inflates
+    the Gauss-Newton normal equations and shortens every step, so the result stayed 0.011 px towards its
+    whole-label start (with each view's own slope; 0.004 with the template slope)."""
+    h, w = 96, 240
+    truth = np.full((h, w), 1.375, np.float32)
+    baselines = [-4, -3, -2, -1, 0, 1, 2, 3, 4]
+    views = _views(truth, baselines, noise=2.0, gains=[0.2] * 9)
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02)
+    result = match_views(views[4], views[:4] + views[5:], [-4, -3, -2, -1, 1, 2, 3, 4], params)
+    assert abs(np.median((result.disparity - truth)[12:-12, 20:-20])) < 0.006
+
+
 def test_results_do_not_depend_on_the_number_of_threads(monkeypatch):
     truth = np.repeat(np.linspace(0.5, 2.0, 180, dtype=np.float32)[None, :], 70, 0)
     views = _views(truth, [-2, -1, 0, 1, 2], seed=4)

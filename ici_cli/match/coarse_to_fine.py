@@ -10,7 +10,10 @@ refinement of every pixel around its coarse label.
   narrower window next to the start's depth edges), summed over a Gaussian window, with the views on each
   side of the reference kept apart: where one side fits much worse (an occlusion, a highlight) only the
   other side's views are used. Every view's linearised residual is weighted by its baseline², so a wide
-  view pins the disparity finer. The views are sampled by cubic B-spline interpolation, and each pixel keeps
+  view pins the disparity finer. The slope in the linearisation is the mean of the reference's and the
+  side's views' slopes (a template gradient, as in inverse-compositional Lucas–Kanade), not each view's
+  own: a noisy slope squared inflates the normal equations' J·J and shortens every step (errors in
+  variables), which left each pixel short of its match, biased towards its whole-pixel start. The views are sampled by cubic B-spline interpolation, and each pixel keeps
   the iterate (the start included) that fits best right at the pixel, since the window straddles depth edges.
 
 Disparities are in px of the unit baseline: view k sees the reference pixel x at x − d·b_k (same row).
@@ -180,6 +183,16 @@ def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np
     return value, slope
 
 
+def _spline_slope(image: np.ndarray) -> np.ndarray:
+    """x-derivative (H, W) of each row's interpolating cubic B-spline (``_spline_rows``) at its samples."""
+    import cv2
+
+    coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
+                                borderType=cv2.BORDER_REFLECT)
+    # (c[x + 1] − c[x − 1]) / 2: the a1 row of _BASIS, with the same replicated edges
+    return cv2.filter2D(coefficients, -1, _BASIS[1][None, :], anchor=(1, 0), borderType=cv2.BORDER_REPLICATE)
+
+
 #: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile)
 TILE_PIXELS = 1 << 17
 #: pixels per block of rows in which a tile's views are sampled and summed: the dozen float32 temporaries of a
@@ -269,18 +282,20 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
     best = d.copy()
     best_fit = None
+    reference_slope = _spline_slope(ref)
     rows = max(1, BLOCK_PIXELS // max(w, 1))
     blocks = [slice(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
     for iteration in range(iterations + 1):
         last = iteration == iterations  # the last pass only judges the fit: no derivatives
-        totals = [[np.zeros((h, w), np.float32) for _ in range(4)] for _ in sides]
+        # per side: Σ b²·seen, Σ b·r, Σ r², views seen, Σ slopes (the views' slopes at their samples)
+        totals = [[np.zeros((h, w), np.float32) for _ in range(5)] for _ in sides]
         for block in blocks:
             for k, b in enumerate(baselines):
                 x = local - d[block] * np.float32(b)  # the view's column, in this tile
                 value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
                 r = value
                 r -= ref[block]
-                jj, jr, rr, n = (total[block] for total in totals[side_of[k]])
+                bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
                 if whole[k]:
                     n += 1.0
                 else:
@@ -291,17 +306,26 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 rr += r * r
                 if last:
                     continue
-                # J = ∂r/∂d = −b · ∂I_k/∂x at x − d·b: the exact derivative of the interpolated residual
-                j = slope
-                j *= -np.float32(b)
-                if not whole[k]:
-                    j *= inside
-                jj += j * j
-                jr += j * r
+                # J = ∂r/∂d = −b · g with g the template slope (below): J·J = b²·g², J·r = −g·b·r
+                b2 = np.float32(b * b)
+                if whole[k]:
+                    bb += b2
+                    slopes += slope
+                else:
+                    bb += b2 * inside
+                    slopes += slope * inside
+                br += np.float32(b) * r
+        if not last:
+            for bb, br, _, n, slopes in totals:
+                template = slopes
+                template += reference_slope
+                template /= n + 1.0
+                bb *= template * template  # now Σ J·J
+                br *= -template  # now Σ J·r
         # how well the disparity fits right at each pixel (a window of σ 1 px; the better side where one
         # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
         # next to them towards the other surface, where the start (the regularised coarse match) fits better
-        fits = [blur(rr, FIT_SIGMA) / np.maximum(blur(n, FIT_SIGMA), 1e-3) for _, _, rr, n in totals]
+        fits = [blur(rr, FIT_SIGMA) / np.maximum(blur(n, FIT_SIGMA), 1e-3) for _, _, rr, n, _ in totals]
         fit = np.minimum.reduce(fits) if len(fits) > 1 else fits[0]
         if best_fit is None:
             best_fit = fit
@@ -311,7 +335,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
             best_fit = np.where(better, fit, best_fit)
         if iteration == iterations:
             break
-        sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n in totals]
+        sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n, _ in totals]
         jj, jr, _ = sums[0]
         if len(sums) == 2:
             (jj1, jr1, rr1), (jj2, jr2, rr2) = sums
