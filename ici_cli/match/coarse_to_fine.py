@@ -13,8 +13,9 @@ refinement of every pixel around its coarse label.
   view pins the disparity finer. The slope in the linearisation is the mean of the reference's and the
   side's views' slopes (a template gradient, as in inverse-compositional Lucas–Kanade), not each view's
   own: a noisy slope squared inflates the normal equations' J·J and shortens every step (errors in
-  variables), which left each pixel short of its match, biased towards its whole-pixel start. The views are sampled by cubic B-spline interpolation, and each pixel keeps
-  the iterate (the start included) that fits best right at the pixel, since the window straddles depth edges.
+  variables), which left each pixel short of its match, biased towards its whole-pixel start. The views
+  are sampled by cubic B-spline interpolation, and each pixel keeps the iterate (the start included) that
+  fits best right at the pixel, since the window straddles depth edges.
 
 Disparities are in px of the unit baseline: view k sees the reference pixel x at x − d·b_k (same row).
 """
@@ -144,8 +145,7 @@ def _spline_rows(image: np.ndarray) -> tuple[np.ndarray, ...]:
     """
     import cv2
 
-    coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
-                                borderType=cv2.BORDER_REFLECT)
+    coefficients = _spline_coefficients(image)
     # the uniform cubic B-spline's basis matrix applied to the taps x − 1 … x + 2, each row of it one 4-tap
     # filter (OpenCV's, in one pass each instead of NumPy's temporaries; replicated edges)
     return tuple(cv2.filter2D(coefficients, -1, tap[None, :], anchor=(1, 0),
@@ -183,14 +183,21 @@ def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np
     return value, slope
 
 
+def _spline_coefficients(image: np.ndarray) -> np.ndarray:
+    """The cubic B-spline coefficients of every row (the interpolation prefilter, reflected edges)."""
+    import cv2
+
+    return cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
+                        borderType=cv2.BORDER_REFLECT)
+
+
 def _spline_slope(image: np.ndarray) -> np.ndarray:
     """x-derivative (H, W) of each row's interpolating cubic B-spline (``_spline_rows``) at its samples."""
     import cv2
 
-    coefficients = cv2.filter2D(np.ascontiguousarray(image, np.float32), -1, _PREFILTER[None, :],
-                                borderType=cv2.BORDER_REFLECT)
     # (c[x + 1] − c[x − 1]) / 2: the a1 row of _BASIS, with the same replicated edges
-    return cv2.filter2D(coefficients, -1, _BASIS[1][None, :], anchor=(1, 0), borderType=cv2.BORDER_REPLICATE)
+    return cv2.filter2D(_spline_coefficients(image), -1, _BASIS[1][None, :], anchor=(1, 0),
+                        borderType=cv2.BORDER_REPLICATE)
 
 
 #: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile)
