@@ -340,7 +340,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
             better = fit < best_fit
             best[better] = d[better]
             best_fit = np.where(better, fit, best_fit)
-        if iteration == iterations:
+        if last:
             break
         sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n, _ in totals]
         jj, jr, _ = sums[0]
