@@ -238,3 +238,78 @@ def test_a_rerun_of_match_views_is_skipped(tmp_path, sample_stack):
     again = CliRunner().invoke(cli, args)
     assert again.exit_code == 0, again.output
     assert json.loads(again.output.strip().splitlines()[-1])["status"] == "skipped"
+
+
+def _per_view_volume(reference, others, baselines, params):
+    """The coarse volume the long way: every view's whole-shift cost volume, summed per side (the definition
+    that :func:`multi_view_volume`'s band-by-band computation must reproduce bit for bit)."""
+    from ici_cli.match import numpy_backend as nb
+
+    negative, positive = nb._sides(baselines)
+    cache: dict = {}
+    if params.occlusion == "sides" and negative and positive:
+        left, right = (nb._mean_volume(reference, [others[i] for i in side], [baselines[i] for i in side], params,
+                                       cache, True) for side in (negative, positive))
+        return nb._both_sides(left, right, len(negative), len(positive), params.occlusion_margin)
+    return nb._mean_volume(reference, others, baselines, params, cache, True)
+
+
+@pytest.mark.parametrize("cost, occlusion, baselines, colour, fractional", [
+    ("ad_census", "sides", [-3, -1.5, 1, 2.5], False, False),
+    ("ad_census", "sides", [-2, -1, 1, 2], True, False),
+    ("census", "none", [-2, 1, 2], False, False),
+    ("ad_census", "sides", [1, 2, 3], False, True),
+])
+def test_the_coarse_volume_band_by_band_equals_the_views_volumes_summed(cost, occlusion, baselines, colour,
+                                                                        fractional):
+    from ici_cli.match.numpy_backend import multi_view_volume
+
+    truth = np.repeat(np.linspace(0.2, 1.8, 150, dtype=np.float32)[None, :], 90, 0)
+    views = _views(truth, [0.0, *baselines], seed=7)
+    if colour:
+        views = [np.stack([v, np.roll(v, 1, 0), 255 - v], axis=2) for v in views]
+    if fractional:  # a 12- or 16-bit capture reaches the matcher as float grey levels on the 8-bit scale
+        views = [v.astype(np.float32) * np.float32(0.97) + np.float32(3.3) for v in views]
+    params = coarse_parameters(MatchParameters(min_disparity=0.0, max_disparity=2.0, disparity_step=0.02,
+                                               cost=cost, occlusion=occlusion), baselines)
+    reference, others = views[0], views[1:]
+    fast = multi_view_volume(reference, others, baselines, params, whole_shifts=True)
+    assert np.array_equal(fast, _per_view_volume(reference, others, baselines, params))
+
+
+def test_the_narrow_normalisation_next_to_depth_edges_equals_it_over_the_whole_image():
+    """The edge-aware normalisation computes the narrow window only in the runs of columns next to a depth edge
+    of the start; there it must equal the narrow window over the whole image blended by the same weight."""
+    import cv2
+
+    from ici_cli.match import coarse_to_fine as c2f
+
+    start = np.zeros((60, 400), np.float32)
+    start[:, 120:180] = 1.0  # two depth edges across every row, the rest flat
+    start[20:30, 330:340] = 0.75
+    views = _views(start, [0.0, -2, -1, 1, 2], seed=3)
+    baselines = [-2, -1, 1, 2]
+    reference, views_n = c2f.edge_aware_normalised(views[0], views[1:], baselines, start, 3.0)
+    # the definition, over the whole image
+    h, w = start.shape
+    widest = 2
+    jump = np.zeros((h, w), bool)
+    across = np.abs(np.diff(start, axis=1)) > 1.0 / widest
+    along = np.abs(np.diff(start, axis=0)) > 1.0 / widest
+    jump[:, :-1] |= across
+    jump[:, 1:] |= across
+    jump[:-1, :] |= along
+    jump[1:, :] |= along
+    band = cv2.dilate(jump.astype(np.uint8), np.ones((19, 19), np.uint8))
+    weight = cv2.GaussianBlur(band.astype(np.float32), (0, 0), c2f.EDGE_FADE_SIGMA, borderType=cv2.BORDER_REFLECT)
+
+    def blend(image, near):
+        wide = c2f.normalised(image, 3.0)
+        return wide + near * (c2f.normalised(image, c2f.EDGE_NORMALISE_SIGMA) - wide)
+
+    columns = np.arange(w, dtype=np.float32)[None, :]
+    expected = [blend(v, np.take_along_axis(weight, np.clip(np.round(columns + start * np.float32(b)), 0, w - 1)
+                                            .astype(np.int64), axis=1)) for v, b in zip(views[1:], baselines)]
+    np.testing.assert_allclose(reference, blend(views[0], weight), rtol=0, atol=1e-6)
+    for got, want in zip(views_n, expected):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)

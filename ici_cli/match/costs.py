@@ -17,6 +17,9 @@ from ici_cli.levels import as_uint8
 from ici_cli.threads import worker_threads
 
 COST_MAX = 127  # keeps SGM's per-path costs (cost + P2) inside uint8/int16 arithmetic with room
+#: AD-census's λ of the census term (bits) and of the absolute difference (grey levels), Mei et al. 2011
+LAMBDA_CENSUS = 30.0
+LAMBDA_AD = 10.0
 
 #: name -> function(reference, other, shifts, *, window, out, cache) -> (H, W, n) uint8; ``cache`` (a dict or
 #: None) keeps what depends on the reference alone across calls with the same reference
@@ -143,21 +146,15 @@ def census_volume(reference: np.ndarray, other: np.ndarray, shifts: np.ndarray, 
     """Census cost volume (H, W, n) uint8 for whole-pixel ``shifts``: Hamming distance scaled to 0..COST_MAX."""
     reference, other = census_image(reference), census_image(other)
     h, w = reference.shape
-    bits = window[0] * window[1] - 1
-    lut = np.round(np.arange(bits + 1) * (COST_MAX / bits)).astype(np.uint8)
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
     ref_bits, other_bits = census_pair(reference, other, window, cache)
+    pair = PairCost(ref_bits, other_bits, *cost_tables("census", window), bits=window[0] * window[1] - 1)
 
     def fill(part):
         scratch = _scratch(h, w)
         for rows in _row_blocks(h, w):
             for j in part:
-                plane = volume[rows, :, j]
-                plane[:] = COST_MAX
-                s = int(shifts[j])
-                if abs(s) < w:
-                    ref_cols, other_cols = _columns(s, w)
-                    plane[:, ref_cols] = lut[_hamming(ref_bits[rows, ref_cols], other_bits[rows, other_cols], scratch)]
+                pair.plane(rows, int(shifts[j]), volume[rows, :, j], scratch)
 
     in_two_threads(fill, range(len(shifts)))
     return volume
@@ -179,10 +176,11 @@ def _row_blocks(height: int, width: int):
     return [np.s_[y: min(height, y + rows)] for y in range(0, height, rows)]
 
 
-def _scratch(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """One block's buffers for :func:`_hamming` (one set per thread)."""
-    rows = _block_rows(height, width)
-    return np.empty((rows, width), np.uint64), np.empty((rows, width), np.uint8)
+def _scratch(height: int, width: int, rows: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One block's buffers for :func:`_hamming` and :meth:`PairCost.plane` (one set per thread): blocks of
+    ``rows`` rows, by default those of :func:`_row_blocks`."""
+    rows = _block_rows(height, width) if rows is None else rows
+    return np.empty((rows, width), np.uint64), np.empty((rows, width), np.uint8), np.empty((rows, width), np.uint8)
 
 
 def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
@@ -192,15 +190,70 @@ def _hamming(a: np.ndarray, b: np.ndarray, scratch) -> np.ndarray:
     return np.bitwise_count(xor, out=scratch[1][:n, :m])
 
 
+def cost_tables(cost: str, window: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The look-up tables of a cost: (Hamming distance → cost, |ΔI| → cost or None for the plain census).
+
+    Census: the distance scaled to 0..COST_MAX. AD-census (Mei et al., 2011): ρ(c, λ) = 1 − e^(−c/λ) of the
+    distance (λ 30) and of the absolute difference (λ 10), each scaled to half of COST_MAX."""
+    bits = window[0] * window[1] - 1
+    if cost == "census":
+        return np.round(np.arange(bits + 1) * (COST_MAX / bits)).astype(np.uint8), None
+    half = COST_MAX / 2
+    census_lut = np.zeros(256, np.uint8)
+    census_lut[: bits + 1] = np.round((1 - np.exp(-np.arange(bits + 1) / LAMBDA_CENSUS)) * half)
+    return census_lut, np.round((1 - np.exp(-np.arange(256) / LAMBDA_AD)) * half).astype(np.uint8)
+
+
+class PairCost:
+    """The cost of a reference against one view at whole-pixel shifts, a block of rows at a time.
+
+    ``ref_bits``/``other_bits``: census words (H, W) uint64; ``census_lut``, ``ad_lut``: :func:`cost_tables`;
+    ``ref8``/``other8``: 8-bit grey or colour images for the absolute difference (AD-census only).
+    """
+
+    def __init__(self, ref_bits, other_bits, census_lut, ad_lut=None, ref8=None, other8=None, *, bits: int):
+        self.ref_bits, self.other_bits, self.bits = ref_bits, other_bits, bits
+        self.census_lut, self.ad_lut = census_lut, ad_lut
+        self.ref8, self.other8 = ref8, other8
+        channels = 1 if ref8 is None or ref8.ndim == 2 else ref8.shape[2]
+        self.mean = None if channels == 1 else np.full((1, channels), 1.0 / channels, np.float32)
+
+    def plane(self, rows: slice, shift: int, out: np.ndarray, scratch, census_shift: int | None = None) -> np.ndarray:
+        """Fill ``out`` (rows, W) uint8 with the costs of those rows at ``shift`` (COST_MAX where the match
+        falls outside the view); ``census_shift``: the census term's own whole shift, if another."""
+        import cv2
+
+        w = self.ref_bits.shape[1]
+        census_shift = shift if census_shift is None else census_shift
+        out[:] = COST_MAX
+        if max(abs(shift), abs(census_shift)) >= w:
+            return out
+        ref_cols, other_cols = _columns(shift, w)
+        if census_shift == shift:
+            hamming = _hamming(self.ref_bits[rows, ref_cols], self.other_bits[rows, other_cols], scratch)
+        else:  # the census term at its own shift (no match there: the largest distance)
+            block = scratch[2][: out.shape[0]]
+            block[:] = self.bits
+            rc, oc = _columns(census_shift, w)
+            block[:, rc] = _hamming(self.ref_bits[rows, rc], self.other_bits[rows, oc], scratch)
+            hamming = np.ascontiguousarray(block[:, ref_cols])
+        if self.ad_lut is None:
+            out[:, ref_cols] = self.census_lut[hamming]
+            return out
+        diff = cv2.absdiff(self.ref8[rows, ref_cols], self.other8[rows, other_cols])
+        ad = diff if self.mean is None else cv2.transform(diff, self.mean)
+        out[:, ref_cols] = cv2.add(cv2.LUT(hamming, self.census_lut), cv2.LUT(ad, self.ad_lut))
+        return out
+
+
 @register_cost("census")
 def census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None):
     return census_volume(reference, other, shifts, window=window, out=out, cache=cache)
 
 
 @register_cost("ad_census")
-def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None, lambda_census: float = 30.0,
-                   lambda_ad: float = 10.0, census_other: np.ndarray | None = None,
-                   census_shifts: np.ndarray | None = None):
+def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=None,
+                   census_other: np.ndarray | None = None, census_shifts: np.ndarray | None = None):
     """AD-census (Mei et al., 2011): ρ(census, λc) + ρ(mean |ΔI| over colour, λAD), ρ(c, λ) = 1 − e^(−c/λ).
 
     Each robust term is a 256-entry lookup table scaled to half of COST_MAX, so a shift costs an XOR,
@@ -208,18 +261,8 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
     steps). ``census_other`` / ``census_shifts``: take the census term from these bits at these shifts
     instead (the nearest whole shift of the unresampled image, for fast sub-pixel volumes).
     """
-    import cv2
-
     grey_ref, grey_other = census_image(reference), census_image(other)
     h, w = grey_ref.shape
-    bits = window[0] * window[1] - 1
-    half = COST_MAX / 2
-    census_lut = np.zeros(256, np.uint8)
-    census_lut[: bits + 1] = np.round((1 - np.exp(-np.arange(bits + 1) / lambda_census)) * half)
-    ad_lut = np.round((1 - np.exp(-np.arange(256) / lambda_ad)) * half).astype(np.uint8)
-    channels = 1 if np.ndim(reference) == 2 else np.shape(reference)[2]
-    mean = np.full((1, channels), 1.0 / channels, np.float32)  # cv2.transform: mean over colour
-    ref8, other8 = as_uint8(reference), as_uint8(other)
     if census_other is None:
         ref_bits, other_bits = census_pair(grey_ref, grey_other, window, cache)
         census_shifts = shifts
@@ -229,30 +272,15 @@ def ad_census_cost(reference, other, shifts, *, window=(9, 7), out=None, cache=N
         if cache is not None:
             cache[key] = ref_bits
         other_bits = census_other
+    pair = PairCost(ref_bits, other_bits, *cost_tables("ad_census", window), as_uint8(reference), as_uint8(other),
+                    bits=window[0] * window[1] - 1)
     volume = np.empty((h, w, len(shifts)), np.uint8) if out is None else out
 
     def fill(part):
         scratch = _scratch(h, w)
-        full = np.empty_like(scratch[1])
         for rows in _row_blocks(h, w):
             for j in part:
-                plane = volume[rows, :, j]
-                plane[:] = COST_MAX
-                s, c = int(shifts[j]), int(census_shifts[j])
-                if max(abs(s), abs(c)) >= w:
-                    continue
-                ref_cols, other_cols = _columns(s, w)
-                if s == c:
-                    hamming = _hamming(ref_bits[rows, ref_cols], other_bits[rows, other_cols], scratch)
-                else:  # the census term at its own whole shift (no match there: the largest distance)
-                    block = full[: plane.shape[0]]
-                    block[:] = bits
-                    rc, oc = _columns(c, w)
-                    block[:, rc] = _hamming(ref_bits[rows, rc], other_bits[rows, oc], scratch)
-                    hamming = np.ascontiguousarray(block[:, ref_cols])
-                diff = cv2.absdiff(ref8[rows, ref_cols], other8[rows, other_cols])
-                ad = diff if channels == 1 else cv2.transform(diff, mean)
-                plane[:, ref_cols] = cv2.add(cv2.LUT(hamming, census_lut), cv2.LUT(ad, ad_lut))
+                pair.plane(rows, int(shifts[j]), volume[rows, :, j], scratch, census_shift=int(census_shifts[j]))
 
     in_two_threads(fill, range(len(shifts)))
     return volume

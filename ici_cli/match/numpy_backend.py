@@ -26,6 +26,10 @@ from ici_cli.match.refine import (
 from ici_cli.match.sgm import SgmPenalties, aggregate
 from ici_cli.match.validity import BIT, Masks, invalidating, mask_costs, mask_reasons, range_reasons
 
+#: volume cells per block of rows of the coarse cost (its sums, 2 bytes a cell per side, stay in the core's cache)
+VOLUME_BLOCK_CELLS = 1 << 18
+#: pixels per band of rows whose census words the coarse cost computes at a time (with the window's context rows)
+CENSUS_BAND_PIXELS = 1 << 18
 #: bytes per volume cell while matching: costs (1) + sum (2) + column sums (2), see sgm.aggregate
 BYTES_PER_CELL = 5
 
@@ -237,8 +241,7 @@ def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False
     Weights are quantised to 1/16 of the largest so the sum stays in uint16 integer arithmetic
     (127 · 16 per view): a float volume per view would cost four bytes per cell.
     """
-    weights = np.abs(np.asarray(baselines, np.float64)) ** params.baseline_weight
-    steps = np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
+    steps = _weight_steps(baselines, params.baseline_weight)
     total = None
     for other, baseline, weight in progress.steps(zip(others, baselines, steps), what="matching costs", unit="view",
                                                   total=len(others)):
@@ -252,6 +255,28 @@ def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False
     return ((total + half) // int(steps.sum())).astype(np.uint8)
 
 
+def _weight_steps(baselines, power: float) -> np.ndarray:
+    """Each view's weight |baseline|**power in 1/16 of the largest (at least 1/16), as uint16 integers."""
+    weights = np.abs(np.asarray(baselines, np.float64)) ** power
+    return np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
+
+
+def _sides(baselines) -> tuple[list[int], list[int]]:
+    """Indices of the views on the negative and on the positive side of the reference."""
+    return [i for i, b in enumerate(baselines) if b < 0], [i for i, b in enumerate(baselines) if b > 0]
+
+
+def _both_sides(left: np.ndarray, right: np.ndarray, n_left: int, n_right: int, margin: int) -> np.ndarray:
+    """The mean of all views from the two sides' means, capped by the better side's mean + ``margin``
+    (uint8, ``left`` is overwritten)."""
+    both = ((left.astype(np.uint16) * n_left + right.astype(np.uint16) * n_right)
+            // (n_left + n_right)).astype(np.uint8)
+    np.minimum(left, right, out=left)
+    side = np.minimum(left, np.uint8(255 - margin)) + np.uint8(margin)
+    np.minimum(both, side, out=both)
+    return both
+
+
 def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
                       params: MatchParameters, *, whole_shifts: bool = False) -> np.ndarray:
     """Mean over the views of each view's cost at disparity × its baseline, (H, D, W) uint8.
@@ -260,21 +285,93 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
     lower of the two sides' means: a point hidden from the views on one side is usually seen from the
     other, and the side that sees it gives the honest cost.
     """
-    negative = [i for i, b in enumerate(baselines) if b < 0]
-    positive = [i for i, b in enumerate(baselines) if b > 0]
+    if whole_shifts and params.cost in ("census", "ad_census") and params.cost_window == 1:
+        return _whole_shift_volume(reference, others, baselines, params)
+    negative, positive = _sides(baselines)
     cache: dict = {}
     if params.occlusion == "sides" and negative and positive:
         left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params, cache,
                             whole_shifts)
         right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params,
                              cache, whole_shifts)
-        both = ((left.astype(np.uint16) * len(negative) + right.astype(np.uint16) * len(positive))
-                // (len(negative) + len(positive))).astype(np.uint8)
-        np.minimum(left, right, out=left)
-        side = np.minimum(left, np.uint8(255 - params.occlusion_margin)) + np.uint8(params.occlusion_margin)
-        np.minimum(both, side, out=both)
-        return both
+        return _both_sides(left, right, len(negative), len(positive), params.occlusion_margin)
     return _mean_volume(reference, others, baselines, params, cache, whole_shifts)
+
+
+def _whole_shift_volume(reference, others, baselines, params) -> np.ndarray:
+    """:func:`multi_view_volume` with every shift rounded to a whole pixel (the coarse search), bit for bit,
+    computed a band of rows at a time.
+
+    A band's census words, cost planes, sums and means stay in the cache instead of passing through a census
+    image and a volume per view and a sum per side in memory (on a 421 × 5000 strip of nine views, 150 MB of
+    census words alone, and on this kind of virtual machine the first touch of fresh memory costs more than
+    the arithmetic), and a view's cost is computed once per distinct whole shift (a view a quarter as wide
+    as the widest sees 9 coarse labels at 3 whole shifts) and added to each label it serves.
+    """
+    from ici_cli.levels import as_uint8
+    from ici_cli.match.costs import PairCost, _scratch, census_image, census_transform, cost_tables, in_two_threads
+
+    window = tuple(params.census_window)
+    bits = window[0] * window[1] - 1
+    h, w = reference.shape[:2]
+    labels = params.labels
+    tables = cost_tables(params.cost, window)
+    images = [reference, *others]
+    eight = [as_uint8(image) for image in images] if params.cost == "ad_census" else None
+    negative, positive = _sides(baselines)
+    groups = [negative, positive] if params.occlusion == "sides" and negative and positive else \
+        [list(range(len(others)))]
+    # per group: its views with their weights and, per distinct whole shift, the labels it serves
+    plans = []
+    for group in groups:
+        steps = _weight_steps([baselines[k] for k in group], params.baseline_weight)
+        views = []
+        for k, weight in zip(group, steps):
+            shifts = np.round(labels * baselines[k]).astype(np.int64)
+            views.append((k, np.uint16(weight), [(int(u), np.flatnonzero(shifts == u)) for u in np.unique(shifts)]))
+        plans.append((views, int(steps.sum())))
+    volume = np.empty((h, labels.size, w), np.uint8)
+    block_rows = min(h, max(1, VOLUME_BLOCK_CELLS // (w * labels.size)))
+    band_rows = min(h, max(block_rows, CENSUS_BAND_PIXELS // max(w, 1)))
+    bands = [(y, min(h, y + band_rows)) for y in range(0, h, band_rows)]
+    margin = window[1] // 2  # rows of context of a band's census (the window's half height)
+
+    def fill(part):
+        scratch = _scratch(h, w, rows=block_rows)
+        plane = np.empty_like(scratch[1])
+        weighted = np.empty(plane.shape, np.uint16)
+        totals = [np.empty((labels.size,) + plane.shape, np.uint16) for _ in plans]
+        for y0, y1 in part:
+            # the band's census from its rows and the window's context (replicated only at the image's edges,
+            # so the words are those of the whole image)
+            a, b = max(0, y0 - margin), min(h, y1 + margin)
+            words = [census_transform(census_image(image[a:b]), window)[y0 - a: y1 - a] for image in images]
+            pairs = [PairCost(words[0], words[k + 1], *tables, *((eight[0][y0:y1], eight[k + 1][y0:y1]) if eight
+                                                                 else ()), bits=bits) for k in range(len(others))]
+            for r0 in range(0, y1 - y0, block_rows):
+                rows = slice(r0, min(y1 - y0, r0 + block_rows))
+                n = rows.stop - rows.start
+                means = []
+                for (views, weight_sum), total in zip(plans, totals):
+                    total = total[:, :n]
+                    total[:] = 0
+                    for k, weight, served in views:
+                        for shift, js in served:
+                            cost = pairs[k].plane(rows, shift, plane[:n], scratch)
+                            np.multiply(cost, weight, out=weighted[:n])
+                            for j in js:
+                                total[j] += weighted[:n]
+                    total += np.uint16(weight_sum // 2)
+                    total //= np.uint16(weight_sum)
+                    means.append(total.astype(np.uint8))
+                if len(means) == 2:
+                    mean = _both_sides(means[0], means[1], len(groups[0]), len(groups[1]), params.occlusion_margin)
+                else:
+                    mean = means[0]
+                volume[y0 + rows.start: y0 + rows.stop] = mean.transpose(1, 0, 2)
+
+    in_two_threads(fill, bands)
+    return volume
 
 
 @register_backend("numpy")
