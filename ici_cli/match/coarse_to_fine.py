@@ -102,17 +102,49 @@ def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], basel
     band = cv2.dilate(jump.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
     weight = cv2.GaussianBlur(band.astype(np.float32), (0, 0), EDGE_FADE_SIGMA, borderType=cv2.BORDER_REFLECT)
 
+    # the narrow normalisation only where some view's weight is above zero: columns of the band's support,
+    # spread by the widest shift (a view takes the weight of the reference pixel it sees), each run of them
+    # normalised with a margin that holds both of the narrow window's blurs, so its values are those of
+    # the whole image (a line-scan strip's depth edges lie in a few runs of its thousands of triggers)
+    reach = int(np.ceil(float(np.max(np.abs(d))) * widest)) + 1
+    needed = cv2.dilate((weight.max(axis=0) > 0).astype(np.uint8)[None, :], np.ones((1, 2 * reach + 1), np.uint8))[0]
+    runs = _runs(needed.astype(bool), gap=4 * NARROW_MARGIN)
+    columns = np.arange(w, dtype=np.float32)[None, :]
+
     def blend(image, near_edge):
         wide = normalised(image, sigma)
-        wide += near_edge * (normalised(image, EDGE_NORMALISE_SIGMA) - wide)
+        for c0, c1 in runs:
+            a, b = max(0, c0 - NARROW_MARGIN), min(w, c1 + NARROW_MARGIN)
+            narrow = normalised(image[:, a:b], EDGE_NORMALISE_SIGMA)[:, c0 - a: c1 - a]
+            part = wide[:, c0:c1]
+            part += near_edge(c0, c1) * (narrow - part)
         return wide
 
-    columns = np.arange(w, dtype=np.float32)[None, :]
-    views = []
-    for other, b in zip(others, baselines):
-        seen = np.clip(np.round(columns + d * np.float32(b)), 0, w - 1).astype(np.int64)
-        views.append(blend(other, np.take_along_axis(weight, seen, axis=1)))
-    return blend(reference, weight), views
+    def view_weight(b):
+        def near_edge(c0, c1):
+            seen = np.clip(np.round(columns[:, c0:c1] + d[:, c0:c1] * np.float32(b)), 0, w - 1).astype(np.int64)
+            return np.take_along_axis(weight, seen, axis=1)
+        return near_edge
+
+    views = [blend(other, view_weight(b)) for other, b in zip(others, baselines)]
+    return blend(reference, lambda c0, c1: weight[:, c0:c1]), views
+
+
+#: columns of context on each side of a run normalised over EDGE_NORMALISE_SIGMA: both of its blurs' support
+#: (OpenCV's float Gaussian kernel has a radius of 4σ), so the run's values are those of the whole image
+NARROW_MARGIN = 2 * int(np.ceil(4 * EDGE_NORMALISE_SIGMA)) + 2
+
+
+def _runs(mask: np.ndarray, gap: int) -> list[tuple[int, int]]:
+    """[start, stop) of the runs of True in a 1-D ``mask``, runs less than ``gap`` apart merged."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    runs: list[tuple[int, int]] = []
+    for start, stop in zip(edges[::2], edges[1::2]):
+        if runs and start - runs[-1][1] < gap:
+            runs[-1] = (runs[-1][0], int(stop))
+        else:
+            runs.append((int(start), int(stop)))
+    return runs
 
 
 def normalised(image: np.ndarray, sigma: float) -> np.ndarray:
@@ -157,14 +189,17 @@ _BASIS = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], 
 
 
 def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int, *,
-                   slopes: bool = True):
+                   slopes: bool = True, inside: bool = False):
     """Values and x-derivatives (None unless ``slopes``) of an image (``_spline_rows``) at columns ``x`` (H, W)
     of each row.
 
     Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
     (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
-    pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated)."""
-    x0 = np.clip(np.floor(x), 0, width - 1)
+    pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated); ``inside``: the caller
+    knows every column lies in 0..W−1 (no clipping needed)."""
+    x0 = np.floor(x)
+    if not inside:
+        np.clip(x0, 0, width - 1, out=x0)
     t = x - x0
     index = row_starts + x0.astype(np.intp)  # (NumPy's take converts any other index type first)
     a0, a1, a2, a3 = (np.take(a, index) for a in spline)
@@ -292,20 +327,22 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     reference_slope = _spline_slope(ref)
     rows = max(1, BLOCK_PIXELS // max(w, 1))
     blocks = [slice(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
+    # the views that see their every sample count the same at every pixel: their Σ b² and count start the sums
+    constant = [(np.float32(sum(baselines[k] ** 2 for k in side if whole[k])),
+                 np.float32(sum(1 for k in side if whole[k]))) for side in sides]
     for iteration in range(iterations + 1):
         last = iteration == iterations  # the last pass only judges the fit: no derivatives
         # per side: Σ b²·seen, Σ b·r, Σ r², views seen, Σ slopes (the views' slopes at their samples)
-        totals = [[np.zeros((h, w), np.float32) for _ in range(5)] for _ in sides]
+        totals = [[np.full((h, w), b2_sum, np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
+                   np.full((h, w), seen, np.float32), np.zeros((h, w), np.float32)] for b2_sum, seen in constant]
         for block in blocks:
             for k, b in enumerate(baselines):
                 x = local - d[block] * np.float32(b)  # the view's column, in this tile
-                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
+                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last, inside=whole[k])
                 r = value
                 r -= ref[block]
                 bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
-                if whole[k]:
-                    n += 1.0
-                else:
+                if not whole[k]:
                     x += np.float32(first_column)  # … in the image: the view sees nothing outside it
                     inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
                     r *= inside
@@ -314,12 +351,10 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 if last:
                     continue
                 # J = ∂r/∂d = −b · g with g the template slope (below): J·J = b²·g², J·r = −g·b·r
-                b2 = np.float32(b * b)
                 if whole[k]:
-                    bb += b2
                     slopes += slope
                 else:
-                    bb += b2 * inside
+                    bb += np.float32(b * b) * inside
                     slopes += slope * inside
                 br += np.float32(b) * r
         if not last:
