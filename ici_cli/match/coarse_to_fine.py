@@ -189,17 +189,14 @@ _BASIS = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], 
 
 
 def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int, *,
-                   slopes: bool = True, inside: bool = False):
+                   slopes: bool = True):
     """Values and x-derivatives (None unless ``slopes``) of an image (``_spline_rows``) at columns ``x`` (H, W)
     of each row.
 
     Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
     (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
-    pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated); ``inside``: the caller
-    knows every column lies in 0..W−1 (no clipping needed)."""
-    x0 = np.floor(x)
-    if not inside:
-        np.clip(x0, 0, width - 1, out=x0)
+    pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated)."""
+    x0 = np.clip(np.floor(x), 0, width - 1)
     t = x - x0
     index = row_starts + x0.astype(np.intp)  # (NumPy's take converts any other index type first)
     a0, a1, a2, a3 = (np.take(a, index) for a in spline)
@@ -338,7 +335,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         for block in blocks:
             for k, b in enumerate(baselines):
                 x = local - d[block] * np.float32(b)  # the view's column, in this tile
-                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last, inside=whole[k])
+                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
                 r = value
                 r -= ref[block]
                 bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
