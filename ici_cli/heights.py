@@ -46,10 +46,11 @@ class LineScanSurface:
         return _coordinate(self.depth, self.direction, self.along, vector)
 
 
-def _coordinate(depth, direction, along, vector) -> np.ndarray:
-    """``(depth[k, j] · direction[j] + k · along) · vector`` for every trigger k and column j, without the points."""
+def _coordinate(depth, direction, along, vector, first_trigger: int = 0) -> np.ndarray:
+    """``(depth[k, j] · direction[j] + k · along) · vector`` for every trigger k and column j, without the points
+    (``depth`` may be the rows of the triggers from ``first_trigger`` on)."""
     vector = np.asarray(vector, np.float64)
-    k = np.arange(depth.shape[0], dtype=np.float64)[:, None]
+    k = np.arange(first_trigger, first_trigger + depth.shape[0], dtype=np.float64)[:, None]
     # one fresh (T, W') array, then in place: at 8 million points each fresh array costs more than its sums
     out = np.multiply(depth, (direction @ vector)[None, :])
     out += k * float(along @ vector)
@@ -119,44 +120,71 @@ def height_map(points: np.ndarray, heights: np.ndarray, camera: MultiLineScanCam
     flat = points.reshape(-1, 3)
     # (p − origin) · basis as p · basis − origin · basis: subtracting a 3-vector from N points is slow in NumPy
     ab = flat @ basis[:2].T - origin @ basis[:2].T
-    return _grid(ab[:, 0], ab[:, 1], heights.reshape(-1), camera, spacing_mm, basis, origin)
+    return _grid(lambda: [(ab[:, 0], ab[:, 1], heights.reshape(-1))], camera, spacing_mm, basis, origin)
+
+
+#: points per chunk of the surface's height map: its float64 stage coordinates and cell indices stay a few MB,
+#: where the whole of a 20 000-trigger capture would be five fresh arrays of 67 MB each (on this kind of virtual
+#: machine the first touch of fresh memory costs more than the arithmetic on it)
+CHUNK_POINTS = 1 << 19
 
 
 def surface_height_map(surface: LineScanSurface, camera: MultiLineScanCamera, *,
                        spacing_mm: float | None = None) -> HeightMap:
-    """``height_map`` of a line-scan surface, from its two stage coordinates without building its points."""
+    """``height_map`` of a line-scan surface, from its two stage coordinates without building its points,
+    a chunk of triggers at a time (the same cells and means)."""
     basis, origin = stage_frame(camera)
-    a = surface.project(basis[0]) - float(origin @ basis[0])
-    b = surface.project(basis[1]) - float(origin @ basis[1])
-    return _grid(a.reshape(-1), b.reshape(-1), surface.heights.reshape(-1), camera, spacing_mm, basis, origin)
+    triggers, width = surface.depth.shape
+    rows = max(1, CHUNK_POINTS // max(width, 1))
+    offsets = [float(origin @ basis[i]) for i in range(2)]
+
+    def chunks():
+        for k in range(0, triggers, rows):
+            part = slice(k, min(triggers, k + rows))
+            a, b = (_coordinate(surface.depth[part], surface.direction, surface.along, basis[i], k) - offsets[i]
+                    for i in range(2))
+            yield a.reshape(-1), b.reshape(-1), surface.heights[part].reshape(-1)
+
+    return _grid(chunks, camera, spacing_mm, basis, origin)
 
 
-def _grid(a: np.ndarray, b: np.ndarray, values: np.ndarray, camera: MultiLineScanCamera, spacing_mm, basis,
-          origin) -> HeightMap:
-    """Mean of ``values`` per cell of the (a, b) stage coordinates (mm); NaN in any of the three = no point."""
+def _grid(chunks, camera: MultiLineScanCamera, spacing_mm, basis, origin) -> HeightMap:
+    """Mean of the values per cell of their (a, b) stage coordinates (mm); NaN in any of the three = no point.
+
+    ``chunks()`` yields (a, b, values) flat arrays, the same every time it is called: a pass over them finds the
+    grid's extent, a second bins them."""
     spacing = float(spacing_mm or camera.step_mm)
-    ok = np.isfinite(values)
-    ok &= np.isfinite(a)
-    ok &= np.isfinite(b)
-    if not ok.any():
+    low, high = np.full(2, np.inf), np.full(2, -np.inf)
+    for a, b, values in chunks():
+        ok = np.isfinite(values)
+        ok &= np.isfinite(a)
+        ok &= np.isfinite(b)
+        for i, coordinate in enumerate((a, b)):  # masked reductions: no copy of the valid points
+            low[i] = min(low[i], np.min(coordinate, where=ok, initial=np.inf))
+            high[i] = max(high[i], np.max(coordinate, where=ok, initial=-np.inf))
+    if not np.isfinite(low).all():
         raise ValueError("no point has a height")
-    # masked reductions and in-place passes instead of copying the valid points out: a 20 000-trigger capture
-    # is 8 million points, and every fresh array of that size costs more than the arithmetic on it
-    a0 = np.floor(np.min(a, where=ok, initial=np.inf) / spacing) * spacing
-    b0 = np.floor(np.min(b, where=ok, initial=np.inf) / spacing) * spacing
-    holes = None if ok.all() else ~ok  # a dense map skips the masked passes
-    column = _cell(a, a0, spacing, holes)
-    row = _cell(b, b0, spacing, holes)
-    shape = (int(row.max()) + 1, int(column.max()) + 1)
-    row *= shape[1]
-    row += column
-    if holes is not None:
-        row[holes] = shape[0] * shape[1]  # one extra bin gathers what has no point, dropped below
-        values = np.where(holes, 0.0, values)
-    total = np.bincount(row, weights=values, minlength=shape[0] * shape[1] + 1)[:-1]
-    count = np.bincount(row, minlength=shape[0] * shape[1] + 1)[:-1]
-    grid = np.full(shape[0] * shape[1], np.nan, np.float32)
-    np.divide(total, count, out=grid, where=count > 0, casting="unsafe")  # the mean in float64, stored as float32
+    a0, b0 = (np.floor(v / spacing) * spacing for v in low)
+    # the nearest cell centre is monotonic in the coordinate: the last cell is the largest coordinate's
+    shape = (int(np.rint((high[1] - b0) / spacing)) + 1, int(np.rint((high[0] - a0) / spacing)) + 1)
+    cells = shape[0] * shape[1]
+    total = np.zeros(cells + 1)
+    count = np.zeros(cells + 1, np.int64)
+    for a, b, values in chunks():
+        ok = np.isfinite(values)
+        ok &= np.isfinite(a)
+        ok &= np.isfinite(b)
+        holes = None if ok.all() else ~ok  # a dense chunk skips the masked passes
+        row = _cell(b, b0, spacing, holes)
+        row *= shape[1]
+        row += _cell(a, a0, spacing, holes)
+        if holes is not None:
+            row[holes] = cells  # one extra bin gathers what has no point, dropped below
+            values = np.where(holes, 0.0, values)
+        total += np.bincount(row, weights=values, minlength=cells + 1)
+        count += np.bincount(row, minlength=cells + 1)
+    grid = np.full(cells, np.nan, np.float32)
+    np.divide(total[:-1], count[:-1], out=grid, where=count[:-1] > 0, casting="unsafe")  # float64 mean, float32 map
     return HeightMap(grid.reshape(shape), float(a0), float(b0), spacing, origin, basis)
 
 

@@ -81,6 +81,25 @@ def test_the_height_map_from_the_surface_is_the_one_from_its_points(rig):
     assert np.nanmax(np.abs(single - points)) < 1e-4  # mm
 
 
+def test_the_height_map_in_chunks_of_triggers_is_the_one_in_one_piece(rig, monkeypatch):
+    """The export bins a long capture a chunk of triggers at a time (its temporaries stay small): the same grid,
+    cells and means as one piece, whatever the chunk (here 7 triggers, a chunk boundary inside every cell row)."""
+    import ici_cli.heights as heights
+
+    camera, rect = rig
+    rng = np.random.default_rng(2)
+    disparity = rng.uniform(0, 1.5, (200, rect.u_virtual.size))
+    disparity[rng.random(disparity.shape) < 0.1] = np.nan
+    surface = line_scan_surface(disparity, rect)
+    whole = surface_height_map(surface, camera)
+    monkeypatch.setattr(heights, "CHUNK_POINTS", 7 * rect.u_virtual.size)
+    chunked = surface_height_map(surface, camera)
+    assert (chunked.a0_mm, chunked.b0_mm) == (whole.a0_mm, whole.b0_mm)
+    assert chunked.heights.shape == whole.heights.shape
+    assert np.array_equal(np.isfinite(chunked.heights), np.isfinite(whole.heights))
+    assert np.nanmax(np.abs(chunked.heights - whole.heights)) < 1e-9
+
+
 def test_a_transport_along_the_sensor_rows_is_refused_in_one_line():
     """A belt that runs along the sensor rows gives no time disparity between them: a degenerate rig, refused with
     what to check, not rectified into nonsense."""
