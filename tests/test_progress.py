@@ -52,7 +52,8 @@ def test_a_terminal_sees_the_matching_progress(stack):
     stderr, stdout, code = _on_terminal("match", "--views", rectified, "--vertical", "--height-range-mm", "-0.5,3",
                                         "-o", work / "m1")
     assert code == 0
-    assert "matching costs" in stderr and "view" in stderr and "refining" in stderr
+    # the coarse search's costs count bands of rows (every view's cost of a band at once), the refinement tiles
+    assert "matching costs" in stderr and "band" in stderr and "refining" in stderr
     assert "matched into" in stdout  # the result line stays on stdout
 
 

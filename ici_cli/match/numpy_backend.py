@@ -335,6 +335,7 @@ def _whole_shift_volume(reference, others, baselines, params) -> np.ndarray:
     band_rows = min(h, max(block_rows, CENSUS_BAND_PIXELS // max(w, 1)))
     bands = [(y, min(h, y + band_rows)) for y in range(0, h, band_rows)]
     margin = window[1] // 2  # rows of context of a band's census (the window's half height)
+    shown = progress.bar(len(bands), what="matching costs", unit="band")
 
     def fill(part):
         scratch = _scratch(h, w, rows=block_rows)
@@ -369,8 +370,10 @@ def _whole_shift_volume(reference, others, baselines, params) -> np.ndarray:
                 else:
                     mean = means[0]
                 volume[y0 + rows.start: y0 + rows.stop] = mean.transpose(1, 0, 2)
+            shown.update()
 
     in_two_threads(fill, bands)
+    shown.close()
     return volume
 
 
