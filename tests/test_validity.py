@@ -7,6 +7,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -150,3 +152,30 @@ def test_cli_writes_validity_and_checks_masks(tmp_path):
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "small.png" in bad.stderr and "10x10" in bad.stderr
     assert not (tmp_path / "m2").exists()
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+def test_codes_computed_in_strips_are_those_of_the_whole_image(transpose):
+    """A long image is matched in strips (a vertical line-scan stack: strips of its rows, each transposed in its
+    worker); its validity codes are computed in the strips. The border is only at the image's own edges (a
+    strip's cut is none), and border and low texture, which depend on the reference alone, equal one piece's."""
+    rng = np.random.default_rng(5)
+    import cv2
+
+    texture = cv2.GaussianBlur(rng.random((600, 96)).astype(np.float32) * 255, (0, 0), 1.2)
+    texture = np.clip((texture - texture.mean()) * 4 + 128, 0, 255).astype(np.uint8)
+    texture[250:300, 30:60] = 128  # a patch without texture that a strip's cut crosses
+    # 600 rows: strips of rows, or (transposed, the shifts along the rows) strips of the problem's columns
+    views = [np.roll(texture, -s, axis=0 if transpose else 1) for s in (0, 1, 2)]
+    params = MatchParameters(min_disparity=0, max_disparity=3, disparity_step=0.25, search="full")
+    from ici_cli.match import match_views
+
+    whole = match_views(views[0], views[1:], [1.0, 2.0], params, transpose=transpose)
+    for overlap in (48, 2):  # 2: a strip's cut lies within the census window of the pixels it keeps
+        strips = match_views(views[0], views[1:], [1.0, 2.0], dataclasses.replace(
+            params, strip_length=200, strip_overlap=overlap, workers=1), transpose=transpose)
+        assert np.array_equal(whole.validity & BIT["border"], strips.validity & BIT["border"])
+        if overlap >= 4:  # the window's context (9 × 7) inside the strip
+            assert np.array_equal(whole.validity & BIT["low_texture"], strips.validity & BIT["low_texture"])
+        filled = (strips.validity & BIT["filled"]) != 0
+        assert np.array_equal(filled, ~strips.valid & np.isfinite(strips.disparity))

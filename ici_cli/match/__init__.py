@@ -250,25 +250,24 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
         raise ValueError(f"need one baseline per view: {len(others)} views, {len(baselines)} baselines")
     if any(b == 0 for b in baselines):
         raise ValueError("a view with baseline 0 is the reference itself; leave it out")
-    if transpose:
-        reference, others = _transpose(reference), [_transpose(o) for o in others]
-    for other in others:
-        check_pair(reference, other, params)
+    for other in others:  # (the checks see the problem's orientation: views, no copies)
+        check_pair(*((np.swapaxes(reference, 0, 1), np.swapaxes(other, 0, 1)) if transpose else (reference, other)),
+                   params)
+    width = reference.shape[0 if transpose else 1]
     limit = max(abs(params.min_disparity), abs(params.max_disparity)) * max(abs(b) for b in baselines)
-    if limit >= reference.shape[1]:
-        raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image "
-                         f"({reference.shape[1]} px)")
+    if limit >= width:
+        raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image ({width} px)")
     levels = grey_levels([reference, *others], bits=params.bit_depth)
     reference, others = on_8bit_scale(reference, levels), [on_8bit_scale(o, levels) for o in others]
     params = concrete_cost(params, reference, others)
     start = time.perf_counter()
-    # a transposed stack is long along x (the triggers): cut its strips across x
-    result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params,
-                               strips_along="columns" if transpose else "rows")
-    result.validity = _codes(reference, result, params)
+    # a transposed stack is long along x (the triggers): its strips are cut across x, each transposed in its
+    # worker (the images' rows), and the maps and their validity codes come back in the images' orientation
+    result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params, transposed=transpose,
+                               codes=True)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels, result.cost = levels, params.cost
-    return _transposed_back(result) if transpose else result
+    return result
 
 
 def _transposed_back(result: MatchResult) -> MatchResult:

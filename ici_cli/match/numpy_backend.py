@@ -395,12 +395,32 @@ def strip_workers(params: MatchParameters, n_strips: int) -> int:
     return max(1, min(workers, n_strips))
 
 
+def _transposed(image: np.ndarray | None) -> np.ndarray | None:
+    """``image`` (H, W[, C]) as a contiguous (W, H[, C]) array (OpenCV's cache-blocked transpose where it can)."""
+    import cv2
+
+    if image is None:
+        return None
+    if image.ndim == 2 and image.dtype in (np.uint8, np.uint16, np.float32):
+        return cv2.transpose(np.ascontiguousarray(image))
+    if image.dtype == bool:
+        return _transposed(image.view(np.uint8)).view(bool)
+    return np.ascontiguousarray(np.swapaxes(image, 0, 1))
+
+
 def _match_strip(task) -> tuple[MatchResult, dict]:
-    """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s)."""
+    """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s).
+
+    A task of a transposed problem holds its strip in the images' own orientation: the worker transposes it,
+    and its maps back, so that the parent never copies the whole stack or its maps for a transposition."""
     reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
-        masks_part = task
+        masks_part, transposed, codes = task
     from ici_cli.match.coarse_to_fine import refined_disparity
 
+    if transposed:
+        reference_part, others_part = _transposed(reference_part), [_transposed(o) for o in others_part]
+        if masks_part is not None:
+            masks_part = Masks(_transposed(masks_part.reference), _transposed(masks_part.other))
     timings: dict = {}
     t = time.perf_counter()
     if pair:
@@ -421,14 +441,22 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
             result.disparity[~masks_part.reference] = np.nan
         timings["refine_continuous"] = time.perf_counter() - t
 
+    if codes is not None:  # the validity codes of the whole image, computed where its strip lies in it
+        from ici_cli.match.validity import validity_codes
+
+        result.validity = validity_codes(grey(reference_part), result.disparity, result.valid, result.validity,
+                                         codes["census_window"], edges=codes["edges"])
+
     def keep(image):
-        return image[:, keep_start:keep_stop] if axis else image[keep_start:keep_stop]
+        image = image[:, keep_start:keep_stop] if axis else image[keep_start:keep_stop]
+        return _transposed(image) if transposed else image
 
     return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
 
 
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                      params: MatchParameters, *, strips_along: str = "rows", masks: Masks | None = None) -> MatchResult:
+                      params: MatchParameters, *, strips_along: str = "rows", masks: Masks | None = None,
+                      transposed: bool = False, codes: bool = False) -> MatchResult:
     """Match the reference against one or more views with baselines relative to the pair's unit.
 
     ``masks`` (a pair only): pixels without data, never matched (ici_cli.match.validity).
@@ -436,11 +464,18 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     Images larger than the memory budget are matched in overlapping strips of rows, or of columns with
     ``strips_along="columns"``: a transposed line-scan stack is a few hundred rows by tens of thousands of
     columns, and strips of its rows would be all overlap.
+
+    ``transposed``: the problem is the transpose of the images as given (a vertical stack), matched in strips of
+    the problem's columns (``strips_along`` is then "columns"); every strip is transposed in its worker and the
+    maps come back in the images' orientation. ``codes``: the maps' ``validity`` holds every pixel's validity
+    code (``ici_cli.match.validity.validity_codes``), computed in the strips, instead of the matcher's reasons.
     """
     from ici_cli.match.coarse_to_fine import coarse_parameters, uses_coarse_to_fine
 
+    if transposed:
+        strips_along = "columns"
     axis = 1 if strips_along == "columns" else 0
-    height, width = reference.shape[:2]
+    height, width = reference.shape[:2][::-1] if transposed else reference.shape[:2]
     length, across = (width, height) if axis else (height, width)
     pair = len(others) == 1 and baselines[0] == 1.0
     fine = not pair and uses_coarse_to_fine(params, baselines)
@@ -464,11 +499,17 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         start, stop, keep_start, keep_stop = strip
 
         def cut(image):
-            return None if image is None else np.ascontiguousarray(image[:, start:stop] if axis else image[start:stop])
+            if image is None:
+                return None
+            # a transposed problem's strip of columns is a block of the images' rows (no copy here)
+            return image[start:stop] if transposed or not axis else np.ascontiguousarray(image[:, start:stop])
 
         masks_part = None if masks is None else Masks(cut(masks.reference), cut(masks.other))
+        # which sides of the strip are the image's own edges (the others are cuts inside it)
+        edges = ((True, True, start == 0, stop == length) if axis else (start == 0, stop == length, True, True))
         return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
-                keep_stop - start, pair, fine, continuous, masks_part)
+                keep_stop - start, pair, fine, continuous, masks_part, transposed,
+                {"census_window": tuple(params.census_window), "edges": edges} if codes else None)
 
     timings: dict = {}
     tasks = map(task, strips)  # cut one strip at a time where they run here
@@ -496,7 +537,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     if len(parts) == 1:
         out = parts[0]
     else:
-        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=axis) for name in MAPS))
+        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=0 if transposed else axis) for name in MAPS))
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out

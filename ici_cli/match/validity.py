@@ -102,19 +102,29 @@ def range_reasons(width: int, min_disparity: float, max_disparity: float, baseli
 
 
 def validity_codes(reference_grey: np.ndarray, disparity: np.ndarray, valid: np.ndarray, reasons: np.ndarray,
-                   census_window: tuple[int, int]) -> np.ndarray:
+                   census_window: tuple[int, int], *, edges: tuple[bool, bool, bool, bool] = (True,) * 4) -> np.ndarray:
     """The uint16 code of every pixel (see ``VALIDITY_BITS``): the matcher's ``reasons`` (occluded, mismatch,
     speckle, masked, range, rejected) with the descriptive bits added: border and low texture from the reference's
     grey levels in the census window (width, height px), filled where the final ``disparity`` is finite but the
-    pixel not ``valid``."""
+    pixel not ``valid``.
+
+    ``edges`` (top, bottom, left, right): which sides of these maps are the image's own edges, False for the sides
+    of a strip cut inside the image (no border there; its overlap holds the window's context)."""
     import cv2
 
     h, w = disparity.shape
     codes = np.asarray(reasons, np.uint16).copy()
     rx, ry = census_window[0] // 2, census_window[1] // 2
+    top, bottom, left, right = edges
     border = np.zeros((h, w), bool)
-    border[:ry] = border[h - ry:] = True
-    border[:, :rx] = border[:, w - rx:] = True
+    if top:
+        border[:ry] = True
+    if bottom:
+        border[h - ry:] = True
+    if left:
+        border[:, :rx] = True
+    if right:
+        border[:, w - rx:] = True
     codes[border] |= BIT["border"]
     g = np.asarray(reference_grey, np.float32)
     size = (int(census_window[0]), int(census_window[1]))
