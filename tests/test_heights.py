@@ -114,3 +114,21 @@ def test_a_transport_along_the_sensor_rows_is_refused_in_one_line():
     with pytest.raises(ValueError, match="must cross the sensor rows"):
         plan(along_rows)
     plan(camera)  # the sample's 2° skew is fine
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_rectifying_in_blocks_of_triggers_is_rectifying_in_one_piece(rig, monkeypatch, dtype):
+    """`ici rectify` remaps a long capture a block of triggers at a time (its maps stay small): the same stack,
+    value for value, as one remap of the whole capture, whatever the block (here 13 triggers), and a sample
+    beyond the capture stays 0 (no data) while Lanczos's ringing is clipped to the capture's range."""
+    import ici_cli.rectify.linescan as linescan
+
+    camera, rect = rig
+    rng = np.random.default_rng(3)
+    high = 255 if dtype == np.uint8 else 4095
+    capture = rng.integers(1, high + 1, (len(camera.sensor_rows), 300, 128)).astype(dtype)
+    whole = linescan.rectify_stack(capture, rect)
+    monkeypatch.setattr(linescan, "RECTIFY_BLOCK_PIXELS", 13 * rect.u_virtual.size)
+    blocks = linescan.rectify_stack(capture, rect)
+    assert np.array_equal(whole, blocks)
+    assert (whole == 0).any() and whole[whole != 0].min() >= capture.min() and whole.max() <= capture.max()

@@ -164,15 +164,32 @@ def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> n
     low, high = images.min(), images.max()
     width = rectification.u_virtual.size
     out = np.empty((views, triggers, width), images.dtype)
-    k = np.arange(triggers, dtype=np.float32)[:, None]
+    # blocks of triggers: the maps and the mask of one block are reused for every block and view, where maps of
+    # the whole capture would be 70 MB of fresh memory per view at 20 000 triggers (slow to touch on this kind of
+    # virtual machine); each output pixel depends on its own map entries only, so the result is the same
+    rows = min(triggers, max(1, RECTIFY_BLOCK_PIXELS // max(width, 1)))
+    map_x = np.empty((rows, width), np.float32)
+    map_y = np.empty((rows, width), np.float32)
+    inside = np.empty((rows, width), bool)
+    k = np.arange(rows, dtype=np.float32)[:, None]
     for i in range(views):
-        map_x = np.broadcast_to(rectification.columns[i].astype(np.float32)[None, :], (triggers, width))
-        map_y = (k + rectification.offsets[i].astype(np.float32)[None, :]).astype(np.float32)
-        out[i] = cv2.remap(np.ascontiguousarray(images[i]), np.ascontiguousarray(map_x), map_y, cv2.INTER_LANCZOS4,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        inside = out[i] != 0  # 0 marks "outside the capture", which the clip must not lift
-        np.clip(out[i], low, high, out=out[i], where=inside)
+        source = np.ascontiguousarray(images[i])
+        columns = rectification.columns[i].astype(np.float32)[None, :]
+        offsets = rectification.offsets[i].astype(np.float32)[None, :]
+        for start in range(0, triggers, rows):
+            n = min(rows, triggers - start)
+            map_x[:n] = columns
+            np.add(k[:n] + np.float32(start), offsets, out=map_y[:n])
+            block = out[i, start: start + n]
+            cv2.remap(source, map_x[:n], map_y[:n], cv2.INTER_LANCZOS4, dst=block, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=0)
+            np.not_equal(block, 0, out=inside[:n])  # 0 marks "outside the capture", which the clip must not lift
+            np.clip(block, low, high, out=block, where=inside[:n])
     return out
+
+
+#: output pixels per block of triggers that :func:`rectify_stack` remaps at a time
+RECTIFY_BLOCK_PIXELS = 1 << 20
 
 
 def rectified_position(rectification: LineScanRectification, view: int, trigger: np.ndarray,
