@@ -1,5 +1,5 @@
 """One long capture across processes: `ici match` of a 20 000-trigger stack with one strip worker against two
-(its strips of at most 5000 triggers are tasks of a process pool), the maps compared bit for bit; beside it, two
+(its strips of at most 2500 triggers, the default, are tasks of a process pool), the maps compared bit for bit; beside it, two
 independent single-threaded matches of one strip run alone and at once, which shows what two processes on this
 machine's two cores cost each other (memory bandwidth and caches shared).
 
@@ -83,8 +83,8 @@ def main() -> None:
             for process in pair:
                 _wait(process)
             together += [_strip_seconds(work / f"t{repeat}{k}") for k in (0, 1)]
-    print("ici match of a 20 000-trigger capture (9 views × 421 px, heights −0.5 … 3.0 mm, coarse to fine), 4 strips "
-          f"of at most 5000 triggers; whole command wall clock, {args.repeats} runs\n")
+    print("ici match of a 20 000-trigger capture (9 views × 421 px, heights −0.5 … 3.0 mm, coarse to fine), 8 strips "
+          f"of at most 2500 triggers; whole command wall clock, {args.repeats} runs\n")
     print(table(["strip workers", "best s", "median s", "matcher's own time summed over strips, s"], rows))
     print(f"\n- 2 workers / 1 worker: {best[1] / best[2]:.2f}× (goal ≥ 1.7×); maps identical bit for bit: "
           f"{'yes' if same else 'NO'}")

@@ -67,8 +67,10 @@ class MatchParameters:
     max_memory: int = 2 * GIB  # bytes for the volumes; larger images run in overlapping strips
     strip_overlap: int = 48  # rows of context above and below each strip
     # no strip longer than this many rows (triggers of a transposed line-scan stack; 0 = as the memory allows):
-    # the strips are tasks that several processes match at once, and they do not depend on how many there are
-    strip_length: int = 5000
+    # the strips are tasks that several processes match at once, and they do not depend on how many there are;
+    # a worker's arrays of 2500 rows stay below glibc's largest mmap threshold and are reused strip after strip
+    # (20 000 triggers: 8.1-8.6 s against 9.4-9.7 s with strips of 5000, 3.7 % of the work in overlaps)
+    strip_length: int = 2500
     workers: int = 0  # processes that match the strips (0 = one per core, 1 inside a pinned worker)
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
     block_size: int = 5  # opencv backend

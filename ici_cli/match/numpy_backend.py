@@ -395,6 +395,15 @@ def strip_workers(params: MatchParameters, n_strips: int) -> int:
     return max(1, min(workers, n_strips))
 
 
+def _strip_worker() -> None:
+    """Set-up of a strip worker process: one thread, and every freed array kept for the next strip's (the same
+    sizes strip after strip), large ones included (``ici_cli.threads.keep_freed_memory``)."""
+    from ici_cli.threads import keep_freed_memory, pin_one_thread
+
+    pin_one_thread()
+    keep_freed_memory(large_arrays=True)
+
+
 def _transposed(image: np.ndarray | None) -> np.ndarray | None:
     """``image`` (H, W[, C]) as a contiguous (W, H[, C]) array (OpenCV's cache-blocked transpose where it can)."""
     import cv2
@@ -521,10 +530,8 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        from ici_cli.threads import pin_one_thread
-
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=pin_one_thread) as pool:
+                                 initializer=_strip_worker) as pool:
             done = list(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
                                        total=len(strips)))
     else:
