@@ -31,6 +31,7 @@ class LineScanSurface:
     direction: np.ndarray  # (W', 3) camera-frame point per mm of Z' for each column
     along: np.ndarray      # (3,) camera-frame shift per trigger, mm (X_0 = X_k − k·s·t)
     heights: np.ndarray    # (T, W') mm above the stage plane (NaN = no point)
+    first_trigger: int = 0  # the trigger of the first row (a chunk of a longer capture)
 
     def points(self, dtype=np.float64) -> np.ndarray:
         """(T, W', 3) points in mm; rows with no point are NaN in all three coordinates."""
@@ -38,12 +39,20 @@ class LineScanSurface:
         points = np.empty(self.depth.shape + (3,), dtype)
         # in place: NumPy's broadcast of a length-3 last axis is 8× slower than these two passes
         np.multiply(self.depth[..., None], self.direction[None].astype(dtype), out=points, casting="same_kind")
-        points += (np.arange(triggers, dtype=np.float64)[:, None, None] * self.along).astype(dtype)
+        k = np.arange(self.first_trigger, self.first_trigger + triggers, dtype=np.float64)
+        points += (k[:, None, None] * self.along).astype(dtype)
         return points
 
     def project(self, vector: np.ndarray) -> np.ndarray:
         """(T, W') coordinate of every point along ``vector`` (3,) (``point · vector``), mm."""
-        return _coordinate(self.depth, self.direction, self.along, vector)
+        return _coordinate(self.depth, self.direction, self.along, vector, self.first_trigger)
+
+    def chunks(self, triggers: int):
+        """The surface as chunks of ``triggers`` triggers (views of its planes)."""
+        for k in range(0, self.depth.shape[0], triggers):
+            part = slice(k, k + triggers)
+            yield LineScanSurface(self.depth[part], self.direction, self.along, self.heights[part],
+                                  self.first_trigger + k)
 
 
 def _coordinate(depth, direction, along, vector, first_trigger: int = 0) -> np.ndarray:
@@ -57,12 +66,14 @@ def _coordinate(depth, direction, along, vector, first_trigger: int = 0) -> np.n
     return out
 
 
-def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification) -> LineScanSurface:
+def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification, *,
+                      first_trigger: int = 0) -> LineScanSurface:
     """The reference view's points and heights above the stage, from its disparity (T, W').
 
     ``disparity`` is in triggers per unit baseline (NaN = none), as ``ici match --views rectified.tif
-    --vertical`` writes it. The geometry is the one the rectification assumed (``rectification.camera``): for
-    an uncalibrated rectification an ideal rig, so that its heights are what an uncalibrated system would report.
+    --vertical`` writes it; ``first_trigger``: the trigger of its first row (a chunk of a longer capture). The
+    geometry is the one the rectification assumed (``rectification.camera``): for an uncalibrated rectification
+    an ideal rig, so that its heights are what an uncalibrated system would report.
     """
     camera = rectification.camera
     K = camera.camera.K
@@ -80,9 +91,9 @@ def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectificatio
                           np.ones(width)], axis=-1) @ rectification.rotation
     along = -camera.step_mm * np.asarray(camera.transport_direction, np.float64)
     plane = camera.stage_plane
-    heights = _coordinate(depth, direction, along, plane.normal)
+    heights = _coordinate(depth, direction, along, plane.normal, first_trigger)
     np.subtract(plane.distance_mm, heights, out=heights)
-    return LineScanSurface(depth, direction, along, heights)
+    return LineScanSurface(depth, direction, along, heights, first_trigger)
 
 
 def line_scan_points(disparity: np.ndarray, rectification: LineScanRectification) -> tuple[np.ndarray, np.ndarray]:
@@ -133,17 +144,20 @@ def surface_height_map(surface: LineScanSurface, camera: MultiLineScanCamera, *,
                        spacing_mm: float | None = None) -> HeightMap:
     """``height_map`` of a line-scan surface, from its two stage coordinates without building its points,
     a chunk of triggers at a time (the same cells and means)."""
+    rows = max(1, CHUNK_POINTS // max(surface.depth.shape[1], 1))
+    return surfaces_height_map(lambda: surface.chunks(rows), camera, spacing_mm=spacing_mm)
+
+
+def surfaces_height_map(surfaces, camera: MultiLineScanCamera, *, spacing_mm: float | None = None) -> HeightMap:
+    """:func:`surface_height_map` of a capture given as chunks: ``surfaces()`` yields its LineScanSurface chunks,
+    the same every time it is called (the grid's extent is found in one pass, the cells filled in a second)."""
     basis, origin = stage_frame(camera)
-    triggers, width = surface.depth.shape
-    rows = max(1, CHUNK_POINTS // max(width, 1))
     offsets = [float(origin @ basis[i]) for i in range(2)]
 
     def chunks():
-        for k in range(0, triggers, rows):
-            part = slice(k, min(triggers, k + rows))
-            a, b = (_coordinate(surface.depth[part], surface.direction, surface.along, basis[i], k) - offsets[i]
-                    for i in range(2))
-            yield a.reshape(-1), b.reshape(-1), surface.heights[part].reshape(-1)
+        for part in surfaces():
+            a, b = (part.project(basis[i]) - offsets[i] for i in range(2))
+            yield a.reshape(-1), b.reshape(-1), part.heights.reshape(-1)
 
     return _grid(chunks, camera, spacing_mm, basis, origin)
 

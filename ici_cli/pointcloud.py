@@ -74,27 +74,38 @@ def write_point_cloud(path, points: np.ndarray, colours: np.ndarray | None = Non
 
 def _write_binary_ply(path, points: np.ndarray, colours: np.ndarray | None) -> int:
     """Binary little-endian PLY: float32 x, y, z in mm (0.03 µm steps at 300 mm) and uint8 RGB if given."""
+    return write_binary_ply_chunks(path, int(points.shape[0]), [(points, colours)], colours=colours is not None)
+
+
+def write_binary_ply_chunks(path, count: int, chunks, *, colours: bool) -> int:
+    """Binary little-endian PLY of ``count`` points given as chunks: (points (n, 3) mm, finite, and colours (n, 3)
+    0..1 or None) each; float32 x, y, z (0.03 µm steps at 300 mm) and uint8 RGB with ``colours``. A long capture's
+    points are written without ever being one array. Raises ValueError when the chunks hold another count."""
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    if colours is not None:
+    if colours:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    if colours is None and points.dtype == np.dtype("<f4") and points.flags.c_contiguous:
-        vertices = points  # already the records' layout: three little-endian float32 per point
-    else:
-        vertices = np.empty(points.shape[0], np.dtype(fields))
-        for axis, name in enumerate("xyz"):
-            vertices[name] = points[:, axis]
-    if colours is not None:  # (vertices is the structured array here)
-        rgb = np.clip(np.round(np.asarray(colours, np.float32) * 255), 0, 255).astype(np.uint8)
-        for axis, name in enumerate(("red", "green", "blue")):
-            vertices[name] = rgb[:, axis]
     kinds = {"<f4": "float", "u1": "uchar"}
-    header = ["ply", "format binary_little_endian 1.0", "comment ici: points in mm",
-              f"element vertex {points.shape[0]}"]
+    header = ["ply", "format binary_little_endian 1.0", "comment ici: points in mm", f"element vertex {count}"]
     header += [f"property {kinds[kind]} {name}" for name, kind in fields] + ["end_header"]
+    written = 0
     with open(path, "wb") as handle:
         handle.write(("\n".join(header) + "\n").encode("ascii"))
-        vertices.tofile(handle)
-    return int(points.shape[0])
+        for points, rgb in chunks:
+            if not colours and points.dtype == np.dtype("<f4") and points.flags.c_contiguous:
+                vertices = points  # already the records' layout: three little-endian float32 per point
+            else:
+                vertices = np.empty(points.shape[0], np.dtype(fields))
+                for axis, name in enumerate("xyz"):
+                    vertices[name] = points[:, axis]
+            if colours:
+                rgb = np.clip(np.round(np.asarray(rgb, np.float32) * 255), 0, 255).astype(np.uint8)
+                for axis, name in enumerate(("red", "green", "blue")):
+                    vertices[name] = rgb[:, axis]
+            vertices.tofile(handle)
+            written += int(points.shape[0])
+    if written != count:
+        raise ValueError(f"{path}: {written} points written, the header says {count}")
+    return count
 
 
 def read_point_cloud(path) -> np.ndarray:

@@ -81,6 +81,43 @@ def test_line_scan_export(tmp_path):
     assert read_point_cloud(tmp_path / "out" / "points.pcd").shape[0] == disparity.size
 
 
+def test_a_line_scan_cloud_written_in_chunks_is_the_one_in_one_piece(tmp_path, monkeypatch):
+    """A long capture's binary PLY is written a chunk of triggers at a time (its points are never one array): the
+    same file byte for byte as Open3D's one piece would hold the same points (here: the points read back), with
+    colours, holes and dropped low-confidence points, whatever the chunk (7 triggers)."""
+    import ici_cli.heights as heights
+    from ici_cli.io.atomic import OutputFolder
+    from ici_cli.io.sample import write_sample
+    from ici_cli.simulate import simulate
+
+    sample = simulate("ici", width=64, rows=5, intrinsics_boards=0, transport_positions=())
+    with OutputFolder(tmp_path / "ici") as out:
+        write_sample(out, sample)
+    folder = tmp_path / "ici"
+    assert run("rectify", folder / "capture.tif", "--calib", folder / "calibration.json", "-o", tmp_path / "r").exit_code == 0
+    shape = json.loads((tmp_path / "r" / "manifest.json").read_text())["results"]
+    rng = np.random.default_rng(4)
+    disparity = rng.uniform(0, 1, (shape["triggers"], shape["width"])).astype(np.float32)
+    disparity[rng.random(disparity.shape) < 0.1] = np.nan
+    confidence = rng.random(disparity.shape).astype(np.float32)
+    match = _match_dir(tmp_path / "m", disparity, confidence)
+    common = ["export-pointcloud", match, "--calib", folder / "calibration.json", "--stack", tmp_path / "r" / "rectified.tif",
+              "--min-confidence", 0.2]
+    whole = run("--json", *common, "-o", tmp_path / "whole")
+    monkeypatch.setattr(heights, "CHUNK_POINTS", 7 * shape["width"])
+    chunked = run("--json", *common, "-o", tmp_path / "chunked")
+    ascii_ = run("--json", *common, "--ascii", "-o", tmp_path / "ascii")  # Open3D's writer, in one piece
+    assert whole.exit_code == chunked.exit_code == ascii_.exit_code == 0, whole.output + chunked.output + ascii_.output
+    assert (tmp_path / "whole" / "points.ply").read_bytes() == (tmp_path / "chunked" / "points.ply").read_bytes()
+    assert (tmp_path / "whole" / "height_map.tif").read_bytes() == (tmp_path / "chunked" / "height_map.tif").read_bytes()
+    kept = np.isfinite(disparity) & (confidence >= 0.2)
+    results = [json.loads(r.output)["results"] for r in (whole, chunked, ascii_)]
+    assert results[0]["points"] == results[1]["points"] == results[2]["points"] == int(kept.sum())
+    assert results[0]["bounds_mm"] == results[1]["bounds_mm"] == results[2]["bounds_mm"]
+    np.testing.assert_allclose(read_point_cloud(tmp_path / "chunked" / "points.ply"),
+                               read_point_cloud(tmp_path / "ascii" / "points.ply"), atol=1e-3)
+
+
 def test_errors(tmp_path, rectified_rig):
     calib, _ = rectified_rig
     (tmp_path / "empty").mkdir()

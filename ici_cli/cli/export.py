@@ -78,7 +78,7 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
     from ici_cli.io.calibration import read_calibration
     from ici_cli.io.images import read_image, read_tiff, write_image
     from ici_cli.io.maps import read_map, write_map
-    from ici_cli.pointcloud import pinhole_points, write_point_cloud
+    from ici_cli.pointcloud import pinhole_points, write_binary_ply_chunks, write_point_cloud
 
     match = Path(match_dir)
     for name in ("disparity.tif", "confidence.tif"):
@@ -100,21 +100,20 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         results = {}
         with manifest.stage("points"):
             if line_scan:
-                from ici_cli.heights import line_scan_surface, surface_height_map
+                from ici_cli.heights import CHUNK_POINTS, line_scan_surface, surfaces_height_map
                 from ici_cli.rectify.linescan import plan
 
                 if len(calibration.line_scan_cameras) != 1:
                     raise InputError("holds several line-scan cameras", path=calib_path)
                 camera = next(iter(calibration.line_scan_cameras.values()))
                 rect = plan(camera, calibrated=_rectified_calibrated(match, stack))
-                try:
-                    # NaN where no point is kept: it carries through to the depths and heights
-                    surface = line_scan_surface(np.where(keep, disparity, np.float32(np.nan)), rect)
-                except ValueError as exc:
-                    raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
-                # float32 is what the PLY stores (0.03 µm steps at 300 mm) and halves the largest array
-                points = surface.points(np.float32)
-                colours = None
+                if disparity.shape[1] != rect.u_virtual.size:
+                    raise InputError(f"the disparity map is {disparity.shape[1]} columns wide but the rectification "
+                                     f"has {rect.u_virtual.size} (was the capture rectified with this calibration?)",
+                                     path=match)
+                # NaN where no point is kept: it carries through to the depths and heights
+                kept = np.where(keep, disparity, np.float32(np.nan))
+                texture = None
                 if stack:
                     from ici_cli.texture import all_in_focus
 
@@ -126,13 +125,38 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                     # a 12- or 16-bit capture's texture on the 8-bit scale, as the matcher saw it
                     texture = on_8bit_scale(all_in_focus(views, disparity, list(rect.baselines), rect.reference_view),
                                             grey_levels([views]))
+                    del views
                     write_image(out.path("all_in_focus.png"), as_uint8(texture))
-                    colours = np.repeat(np.clip(texture / 255.0, 0, 1)[..., None], 3, axis=2)
-                grid = surface_height_map(surface, rect.camera, spacing_mm=spacing_mm or None)
+                # the capture a chunk of triggers at a time: a 20 000-trigger capture's surface, points and colours
+                # would be 600 MB of fresh arrays (slow to touch on this kind of virtual machine)
+                rows = max(1, CHUNK_POINTS // disparity.shape[1])
+
+                def surfaces():
+                    for k in range(0, disparity.shape[0], rows):
+                        yield line_scan_surface(kept[k: k + rows], rect, first_trigger=k)
+
+                def cloud():  # (finite points float32, colours 0..1 or None) per chunk
+                    for part in surfaces():
+                        chunk = part.points(np.float32).reshape(-1, 3)
+                        finite = np.isfinite(part.depth).reshape(-1)
+                        colour = None
+                        if texture is not None:
+                            grey = np.clip(texture[part.first_trigger: part.first_trigger + part.depth.shape[0]]
+                                           / 255.0, 0, 1).reshape(-1)
+                            colour = np.repeat(grey[finite][:, None], 3, axis=1)
+                        yield (chunk if finite.all() else chunk[finite]), colour
+
+                grid = surfaces_height_map(surfaces, rect.camera, spacing_mm=spacing_mm or None)
                 write_map(out.path("height_map.tif"), grid.heights, metadata=grid.metadata())
                 results["height_map"] = {"size": [int(grid.heights.shape[1]), int(grid.heights.shape[0])],
                                          "spacing_mm": grid.spacing_mm,
                                          "valid_percent": round(100 * float(np.isfinite(grid.heights).mean()), 2)}
+                count = int(np.isfinite(kept).sum())
+                points = colours = None
+                if not (fmt == "ply" and not ascii_ and voxel_mm <= 0 and outliers is None):  # Open3D's: in one piece
+                    parts = list(cloud())
+                    points = np.concatenate([c for c, _ in parts]) if parts else np.empty((0, 3), np.float32)
+                    colours = None if texture is None else np.concatenate([c for _, c in parts])
             else:
                 name, rig = choose_rig(calibration, rig_name, calib_path)
                 pair_name = pair or (next(iter(rig.pairs)) if len(rig.pairs) == 1 else None)
@@ -171,17 +195,35 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
                           metadata={"units": "mm", "frame": "reference camera", "invalid": "NaN"})
         with manifest.stage("write"):
             try:
-                count = write_point_cloud(out.path(f"points.{fmt}"), points, colours, ascii=ascii_, voxel_mm=voxel_mm,
-                                          outliers=tuple(outliers) if outliers else None)
+                if points is None:  # a line-scan capture's binary PLY, written a chunk of triggers at a time
+                    if count == 0:
+                        raise ValueError("no valid point to write (every disparity is invalid or below the "
+                                         "confidence threshold)")
+                    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+
+                    def bounded():
+                        for chunk, colour in cloud():
+                            if chunk.shape[0]:
+                                np.minimum(low, chunk.min(axis=0), out=low)
+                                np.maximum(high, chunk.max(axis=0), out=high)
+                            yield chunk, colour
+
+                    count = write_binary_ply_chunks(out.path(f"points.{fmt}"), count, bounded(),
+                                                    colours=texture is not None)
+                    bounds = [[round(float(v), 3) for v in low], [round(float(v), 3) for v in high]]
+                else:
+                    count = write_point_cloud(out.path(f"points.{fmt}"), points, colours, ascii=ascii_,
+                                              voxel_mm=voxel_mm, outliers=tuple(outliers) if outliers else None)
+                    # a point with no disparity is NaN in all three coordinates: NaN-aware bounds are the points'
+                    flat = points.reshape(-1, 3)
+                    bounds = [_bounds(np.fmin, flat), _bounds(np.fmax, flat)]
             except ValueError as exc:
                 raise ProcessingError(str(exc)) from exc
             except OSError as exc:
                 raise ProcessingError(str(exc)) from exc
-        # a point with no disparity is NaN in all three coordinates, so NaN-aware bounds are those of the points
-        flat = points.reshape(-1, 3)
         results.update({"points": count, "mode": "line-scan" if line_scan else "pinhole",
                         "frame": "camera at trigger 0" if line_scan else (frame or "reference camera"),
-                        "bounds_mm": [_bounds(np.fmin, flat), _bounds(np.fmax, flat)]})
+                        "bounds_mm": bounds})
         return results
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
