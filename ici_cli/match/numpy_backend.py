@@ -463,6 +463,33 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
     return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
 
 
+def _stitched(done, axis: int, length: int, timings: dict) -> MatchResult:
+    """The maps of the strips as they arrive, (part, timings) in order, copied into maps ``length`` long along
+    ``axis``: the whole maps are allocated when the first strip arrives and filled while the workers match the
+    others (their fresh memory is slow to touch on this kind of virtual machine; a concatenation at the end
+    took 1.1 s of the parent's time at 20 000 triggers)."""
+    out, offset = None, 0
+    for part, part_timings in done:
+        for key, value in part_timings.items():
+            timings[key] = timings.get(key, 0.0) + value
+        size = part.disparity.shape[axis]
+        if out is None:
+            if size == length:  # one strip: its maps are the result
+                return part
+            out = MatchResult(*(None if getattr(part, name) is None else np.empty(
+                getattr(part, name).shape[:axis] + (length,) + getattr(part, name).shape[axis + 1:],
+                getattr(part, name).dtype) for name in MAPS))
+        for name in MAPS:
+            if getattr(part, name) is not None:
+                target = getattr(out, name)
+                (target[offset: offset + size] if axis == 0 else target[:, offset: offset + size])[...] = \
+                    getattr(part, name)
+        offset += size
+    if offset != length:
+        raise RuntimeError(f"the strips hold {offset} of {length} rows")
+    return out
+
+
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
                       params: MatchParameters, *, strips_along: str = "rows", masks: Masks | None = None,
                       transposed: bool = False, codes: bool = False) -> MatchResult:
@@ -532,19 +559,10 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
 
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                  initializer=_strip_worker) as pool:
-            done = list(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
-                                       total=len(strips)))
+            out = _stitched(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
+                                           total=len(strips)), 0 if transposed else axis, length, timings)
     else:
-        done = list(map(_match_strip, tasks))
-    parts = []
-    for part, part_timings in done:
-        parts.append(part)
-        for key, value in part_timings.items():
-            timings[key] = timings.get(key, 0.0) + value
-    if len(parts) == 1:
-        out = parts[0]
-    else:
-        out = MatchResult(*(np.concatenate([getattr(p, name) for p in parts], axis=0 if transposed else axis) for name in MAPS))
+        out = _stitched(map(_match_strip, tasks), 0 if transposed else axis, length, timings)
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out
