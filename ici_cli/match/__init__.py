@@ -125,7 +125,10 @@ def radiometric_difference(reference: np.ndarray, others: list[np.ndarray]) -> f
     k = max(1, int(np.sqrt(reference.shape[0] * reference.shape[1] / 1e6)))
 
     def sampled(image):
-        return np.clip(np.round(grey(image[::k, ::k])), 0, 255).astype(np.uint8)
+        part = image[::k, ::k]
+        if part.dtype == np.uint8 and part.ndim == 2:  # already its grey levels: no float copy rounded back
+            return part
+        return np.clip(np.round(grey(part)), 0, 255).astype(np.uint8)
 
     def levels(values):
         cumulative = np.cumsum(np.bincount(values, minlength=256)) / values.size
