@@ -23,29 +23,40 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
         Views are displaced along rows (a rectified line-scan stack: the trigger axis), else along columns.
         View i shows reference pixel p at p − d·b_i along that axis (the matcher's convention).
     """
-    stack = np.asarray(stack, np.float32)
+    stack = np.asarray(stack)
     views, height, width = stack.shape
     if disparity.shape != (height, width):
         raise ValueError(f"disparity is {disparity.shape} but the views are {(height, width)}")
     if len(baselines) != views:
         raise ValueError(f"{len(baselines)} baselines for {views} views")
-    d = np.where(np.isfinite(disparity), disparity, 0.0).astype(np.float64)
-    rows = np.arange(height, dtype=np.float64)[:, None]
-    columns = np.arange(width, dtype=np.float64)[None, :]
-    samples = np.full(stack.shape, np.nan, np.float32)
-    for i, b in enumerate(baselines):
-        along = (rows if vertical else columns) - d * b
-        limit = height if vertical else width
-        inside = (along >= 0) & (along <= limit - 1)
-        a0 = np.clip(np.floor(along).astype(np.int64), 0, limit - 2)
-        w = (along - a0).astype(np.float32)
-        view = stack[i]
-        if vertical:
-            cols = np.broadcast_to(np.arange(width)[None, :], (height, width))
-            value = view[a0, cols] * (1 - w) + view[a0 + 1, cols] * w
-        else:
-            rws = np.broadcast_to(np.arange(height)[:, None], (height, width))
-            value = view[rws, a0] * (1 - w) + view[rws, a0 + 1] * w
-        samples[i] = np.where(inside, value, np.nan)
-    samples[reference] = stack[reference]
-    return np.nanmedian(samples, axis=0).astype(np.float32)
+    limit = height if vertical else width
+    out = np.empty((height, width), np.float32)
+    # blocks of output rows (their samples may lie in any row of a view): a block's samples and median stay a few
+    # MB, where the whole of a 20 000-trigger capture took 2.5 GB and 28 s; the values are those of one piece
+    step = max(1, CHUNK_PIXELS // max(width, 1))
+    for r0 in range(0, height, step):
+        r1 = min(height, r0 + step)
+        d = np.where(np.isfinite(disparity[r0:r1]), disparity[r0:r1], 0.0).astype(np.float64)
+        rows = np.arange(r0, r1, dtype=np.float64)[:, None]
+        columns = np.arange(width, dtype=np.float64)[None, :]
+        samples = np.full((views, r1 - r0, width), np.nan, np.float32)
+        for i, b in enumerate(baselines):
+            along = (rows if vertical else columns) - d * b
+            inside = (along >= 0) & (along <= limit - 1)
+            a0 = np.clip(np.floor(along).astype(np.int64), 0, limit - 2)
+            w = (along - a0).astype(np.float32)
+            view = stack[i]
+            if vertical:
+                cols = np.broadcast_to(np.arange(width)[None, :], (r1 - r0, width))
+                value = view[a0, cols].astype(np.float32) * (1 - w) + view[a0 + 1, cols].astype(np.float32) * w
+            else:
+                rws = np.broadcast_to(np.arange(r0, r1)[:, None], (r1 - r0, width))
+                value = view[rws, a0].astype(np.float32) * (1 - w) + view[rws, a0 + 1].astype(np.float32) * w
+            samples[i] = np.where(inside, value, np.nan)
+        samples[reference] = stack[reference, r0:r1]
+        out[r0:r1] = np.nanmedian(samples, axis=0)
+    return out
+
+
+#: output pixels per block of :func:`all_in_focus`
+CHUNK_PIXELS = 1 << 18

@@ -51,3 +51,21 @@ def test_reference_gloss_is_replaced_by_the_other_views():
 def test_shape_checks():
     with pytest.raises(ValueError, match="baselines"):
         all_in_focus(np.zeros((3, 4, 5)), np.zeros((4, 5)), [0.0, 1.0], reference=0)
+
+
+@pytest.mark.parametrize("vertical", [True, False])
+def test_the_texture_in_blocks_of_rows_is_the_one_in_one_piece(monkeypatch, vertical):
+    """A long capture's texture is computed a block of output rows at a time (a sample may lie in any row of a
+    view): the same values as one piece, whatever the block (here 5 rows), 8-bit views with holes in the
+    disparity."""
+    import ici_cli.texture as texture
+
+    rng = np.random.default_rng(2)
+    stack = rng.integers(0, 256, (5, 60, 24)).astype(np.uint8)
+    disparity = rng.uniform(-2, 3, (60, 24))
+    disparity[rng.random(disparity.shape) < 0.1] = np.nan
+    baselines = [-2.0, -1.0, 0.0, 1.0, 2.0]
+    whole = all_in_focus(stack, disparity, baselines, reference=2, vertical=vertical)
+    monkeypatch.setattr(texture, "CHUNK_PIXELS", 5 * 24)
+    blocks = all_in_focus(stack, disparity, baselines, reference=2, vertical=vertical)
+    assert np.array_equal(whole, blocks)
