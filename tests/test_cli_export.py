@@ -59,7 +59,8 @@ def test_pinhole_export(tmp_path, rectified_rig):
     assert json.loads(result.output)["results"]["points"] == 220 * 320
 
 
-def test_line_scan_export(tmp_path):
+def _rectified_sample(tmp_path):
+    """A small simulated line-scan capture rectified into tmp_path/r: (its folder, the stack's triggers and width)."""
     from ici_cli.io.atomic import OutputFolder
     from ici_cli.io.sample import write_sample
     from ici_cli.simulate import simulate
@@ -69,7 +70,11 @@ def test_line_scan_export(tmp_path):
         write_sample(out, sample)
     folder = tmp_path / "ici"
     assert run("rectify", folder / "capture.tif", "--calib", folder / "calibration.json", "-o", tmp_path / "r").exit_code == 0
-    stack_shape = json.loads((tmp_path / "r" / "manifest.json").read_text())["results"]
+    return folder, json.loads((tmp_path / "r" / "manifest.json").read_text())["results"]
+
+
+def test_line_scan_export(tmp_path):
+    folder, stack_shape = _rectified_sample(tmp_path)
     disparity = np.zeros((stack_shape["triggers"], stack_shape["width"]), np.float32)  # everything on the stage
     match = _match_dir(tmp_path / "m", disparity)
     result = run("--json", "export-pointcloud", match, "--calib", folder / "calibration.json", "--stack",
@@ -86,16 +91,8 @@ def test_a_line_scan_cloud_written_in_chunks_is_the_one_in_one_piece(tmp_path, m
     same file byte for byte as Open3D's one piece would hold the same points (here: the points read back), with
     colours, holes and dropped low-confidence points, whatever the chunk (7 triggers)."""
     import ici_cli.heights as heights
-    from ici_cli.io.atomic import OutputFolder
-    from ici_cli.io.sample import write_sample
-    from ici_cli.simulate import simulate
 
-    sample = simulate("ici", width=64, rows=5, intrinsics_boards=0, transport_positions=())
-    with OutputFolder(tmp_path / "ici") as out:
-        write_sample(out, sample)
-    folder = tmp_path / "ici"
-    assert run("rectify", folder / "capture.tif", "--calib", folder / "calibration.json", "-o", tmp_path / "r").exit_code == 0
-    shape = json.loads((tmp_path / "r" / "manifest.json").read_text())["results"]
+    folder, shape = _rectified_sample(tmp_path)
     rng = np.random.default_rng(4)
     disparity = rng.uniform(0, 1, (shape["triggers"], shape["width"])).astype(np.float32)
     disparity[rng.random(disparity.shape) < 0.1] = np.nan
