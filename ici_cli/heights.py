@@ -66,6 +66,13 @@ def _coordinate(depth, direction, along, vector, first_trigger: int = 0) -> np.n
     return out
 
 
+def check_disparity_width(width: int, rectification: LineScanRectification) -> None:
+    """ValueError (one line) unless a disparity map ``width`` columns wide is one of this rectification's stacks."""
+    if width != rectification.u_virtual.size:
+        raise ValueError(f"the disparity map is {width} columns wide but the rectification has "
+                         f"{rectification.u_virtual.size}")
+
+
 def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectification, *,
                       first_trigger: int = 0) -> LineScanSurface:
     """The reference view's points and heights above the stage, from its disparity (T, W').
@@ -78,10 +85,8 @@ def line_scan_surface(disparity: np.ndarray, rectification: LineScanRectificatio
     camera = rectification.camera
     K = camera.camera.K
     f, fy, cu, cv = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    check_disparity_width(disparity.shape[1], rectification)
     width = disparity.shape[1]
-    if width != rectification.u_virtual.size:
-        raise ValueError(f"the disparity map is {width} columns wide but the rectification has "
-                         f"{rectification.u_virtual.size}")
     ref = rectification.reference_view
     depth = np.multiply(disparity, fy * camera.step_mm / rectification.unit_px, dtype=np.float64)
     np.subtract(rectification.stage_depth[None, :], depth, out=depth)

@@ -100,17 +100,17 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         results = {}
         with manifest.stage("points"):
             if line_scan:
-                from ici_cli.heights import CHUNK_POINTS, line_scan_surface, surfaces_height_map
+                from ici_cli.heights import CHUNK_POINTS, check_disparity_width, line_scan_surface, surfaces_height_map
                 from ici_cli.rectify.linescan import plan
 
                 if len(calibration.line_scan_cameras) != 1:
                     raise InputError("holds several line-scan cameras", path=calib_path)
                 camera = next(iter(calibration.line_scan_cameras.values()))
                 rect = plan(camera, calibrated=_rectified_calibrated(match, stack))
-                if disparity.shape[1] != rect.u_virtual.size:
-                    raise InputError(f"the disparity map is {disparity.shape[1]} columns wide but the rectification "
-                                     f"has {rect.u_virtual.size} (was the capture rectified with this calibration?)",
-                                     path=match)
+                try:  # before any chunk is made (they are made lazily, inside the passes below)
+                    check_disparity_width(disparity.shape[1], rect)
+                except ValueError as exc:
+                    raise InputError(f"{exc} (was the capture rectified with this calibration?)", path=match) from exc
                 # NaN where no point is kept: it carries through to the depths and heights
                 kept = np.where(keep, disparity, np.float32(np.nan))
                 texture = None

@@ -68,8 +68,8 @@ class MatchParameters:
     strip_overlap: int = 48  # rows of context above and below each strip
     # no strip longer than this many rows (triggers of a transposed line-scan stack; 0 = as the memory allows):
     # the strips are tasks that several processes match at once, and they do not depend on how many there are;
-    # a worker's arrays of 2500 rows stay below glibc's largest mmap threshold and are reused strip after strip
-    # (20 000 triggers: 8.1-8.6 s against 9.4-9.7 s with strips of 5000, 3.7 % of the work in overlaps)
+    # 2500: a worker's first strip, whose fresh memory is slow to touch, is half that of 5000 and more strips
+    # reuse its arrays (20 000 triggers: 8.1-8.6 s against 9.4-9.7 s, 3.7 % of the work in overlaps)
     strip_length: int = 2500
     workers: int = 0  # processes that match the strips (0 = one per core, 1 inside a pinned worker)
     opencv_mode: str = "hh"  # opencv backend: sgbm, hh, 3way, hh4
@@ -209,7 +209,7 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (known: {', '.join(sorted(BACKENDS))})")
     if transpose:
-        reference, other = _transpose(reference), _transpose(other)
+        reference, other = transpose_image(reference), transpose_image(other)
         masks = masks.transposed() if masks is not None else None
     check_pair(reference, other, params)
     levels = grey_levels([reference, other], bits=params.bit_depth)
@@ -279,11 +279,21 @@ def _transposed_back(result: MatchResult) -> MatchResult:
     """Maps of a transposed (vertical) problem, returned to the orientation of the input images."""
     for name in MAPS:
         if getattr(result, name) is not None:
-            setattr(result, name, np.ascontiguousarray(getattr(result, name).T))
+            setattr(result, name, transpose_image(getattr(result, name)))
     return result
 
 
-def _transpose(image: np.ndarray) -> np.ndarray:
+def transpose_image(image: np.ndarray | None) -> np.ndarray | None:
+    """``image`` (H, W[, C]) as a contiguous (W, H[, C]) array (OpenCV's cache-blocked transpose where it can,
+    3× NumPy's strided copy); None stays None."""
+    import cv2
+
+    if image is None:
+        return None
+    if image.ndim == 2 and image.dtype in (np.uint8, np.uint16, np.float32):
+        return cv2.transpose(np.ascontiguousarray(image))
+    if image.dtype == bool:
+        return transpose_image(image.view(np.uint8)).view(bool)
     return np.ascontiguousarray(np.swapaxes(image, 0, 1))
 
 

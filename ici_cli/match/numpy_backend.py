@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from ici_cli import progress
-from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend
+from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend, transpose_image
 from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
     fill_holes,
@@ -404,19 +404,6 @@ def _strip_worker() -> None:
     keep_freed_memory(large_arrays=True)
 
 
-def _transposed(image: np.ndarray | None) -> np.ndarray | None:
-    """``image`` (H, W[, C]) as a contiguous (W, H[, C]) array (OpenCV's cache-blocked transpose where it can)."""
-    import cv2
-
-    if image is None:
-        return None
-    if image.ndim == 2 and image.dtype in (np.uint8, np.uint16, np.float32):
-        return cv2.transpose(np.ascontiguousarray(image))
-    if image.dtype == bool:
-        return _transposed(image.view(np.uint8)).view(bool)
-    return np.ascontiguousarray(np.swapaxes(image, 0, 1))
-
-
 def _match_strip(task) -> tuple[MatchResult, dict]:
     """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s).
 
@@ -427,9 +414,9 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
     from ici_cli.match.coarse_to_fine import refined_disparity
 
     if transposed:
-        reference_part, others_part = _transposed(reference_part), [_transposed(o) for o in others_part]
+        reference_part, others_part = transpose_image(reference_part), [transpose_image(o) for o in others_part]
         if masks_part is not None:
-            masks_part = Masks(_transposed(masks_part.reference), _transposed(masks_part.other))
+            masks_part = Masks(transpose_image(masks_part.reference), transpose_image(masks_part.other))
     timings: dict = {}
     t = time.perf_counter()
     if pair:
@@ -458,7 +445,7 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
 
     def keep(image):
         image = image[:, keep_start:keep_stop] if axis else image[keep_start:keep_stop]
-        return _transposed(image) if transposed else image
+        return transpose_image(image) if transposed else image
 
     return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
 
