@@ -34,28 +34,39 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
     # blocks of output rows (their samples may lie in any row of a view): a block's samples and median stay a few
     # MB, where the whole of a 20 000-trigger capture took 2.5 GB and 28 s; the values are those of one piece
     step = max(1, CHUNK_PIXELS // max(width, 1))
+    across = np.arange(width)[None, :]
     for r0 in range(0, height, step):
         r1 = min(height, r0 + step)
         d = np.where(np.isfinite(disparity[r0:r1]), disparity[r0:r1], 0.0).astype(np.float64)
         rows = np.arange(r0, r1, dtype=np.float64)[:, None]
-        columns = np.arange(width, dtype=np.float64)[None, :]
-        samples = np.full((views, r1 - r0, width), np.nan, np.float32)
+        samples = np.empty((views, r1 - r0, width), np.float32)
         for i, b in enumerate(baselines):
-            along = (rows if vertical else columns) - d * b
+            if i == reference:
+                samples[i] = stack[reference, r0:r1]
+                continue
+            along = (rows if vertical else across.astype(np.float64)) - d * b
             inside = (along >= 0) & (along <= limit - 1)
             a0 = np.clip(np.floor(along).astype(np.int64), 0, limit - 2)
             w = (along - a0).astype(np.float32)
-            view = stack[i]
-            if vertical:
-                cols = np.broadcast_to(np.arange(width)[None, :], (r1 - r0, width))
-                value = view[a0, cols].astype(np.float32) * (1 - w) + view[a0 + 1, cols].astype(np.float32) * w
-            else:
-                rws = np.broadcast_to(np.arange(r0, r1)[:, None], (r1 - r0, width))
-                value = view[rws, a0].astype(np.float32) * (1 - w) + view[rws, a0 + 1].astype(np.float32) * w
+            # one flat index per sample and its neighbour along the displacement (a row or a column further)
+            flat, next_one = stack[i].reshape(-1), (width if vertical else 1)
+            index = a0 * width + across if vertical else np.arange(r0, r1)[:, None] * width + a0
+            value = flat[index].astype(np.float32) * (1 - w) + flat[index + next_one].astype(np.float32) * w
             samples[i] = np.where(inside, value, np.nan)
-        samples[reference] = stack[reference, r0:r1]
-        out[r0:r1] = np.nanmedian(samples, axis=0)
+        out[r0:r1] = median_of_views(samples)
     return out
+
+
+def median_of_views(samples: np.ndarray) -> np.ndarray:
+    """The median over axis 0 of float32 samples, NaN ignored (at least one finite per pixel), as np.nanmedian
+    gives it: sorted with NaN as +inf, the mean of the middle two of each pixel's k finite values. 2.5× faster
+    than np.nanmedian, which takes masked arrays for any NaN (60 % of a 20 000-trigger texture's 5.6 s)."""
+    ordered = np.where(np.isnan(samples), np.float32(np.inf), samples)
+    ordered.sort(axis=0)
+    k = np.count_nonzero(np.isfinite(ordered), axis=0)
+    low = np.take_along_axis(ordered, ((k - 1) // 2)[None], 0)[0]
+    high = np.take_along_axis(ordered, (k // 2)[None], 0)[0]
+    return (low + high) * np.float32(0.5)
 
 
 #: output pixels per block of :func:`all_in_focus`

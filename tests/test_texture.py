@@ -69,3 +69,16 @@ def test_the_texture_in_blocks_of_rows_is_the_one_in_one_piece(monkeypatch, vert
     monkeypatch.setattr(texture, "CHUNK_PIXELS", 5 * 24)
     blocks = all_in_focus(stack, disparity, baselines, reference=2, vertical=vertical)
     assert np.array_equal(whole, blocks)
+
+
+def test_the_median_of_views_is_numpys_nanmedian():
+    """The texture's median (a sort with NaN last) against np.nanmedian, the definition: every count of finite
+    views from 1 to 9, ties and negative values included."""
+    from ici_cli.texture import median_of_views
+
+    rng = np.random.default_rng(3)
+    samples = rng.integers(-3, 4, (9, 50, 40)).astype(np.float32) * np.float32(0.75)
+    samples[rng.random(samples.shape) < 0.5] = np.nan
+    samples[0, 0, :9] = np.nan
+    samples[4] = rng.uniform(0, 255, (50, 40))  # the reference view is always sampled
+    assert np.array_equal(median_of_views(samples), np.nanmedian(samples, axis=0))
