@@ -182,6 +182,29 @@ def test_strips_matched_by_two_processes_equal_one_process_bit_for_bit(sample_st
         assert np.array_equal(getattr(one, name), getattr(two, name), equal_nan=True), name
 
 
+def test_the_strip_workers_serve_match_after_match_and_a_dead_one_is_replaced(sample_stack):
+    """A batch matches capture after capture in one process: the second match runs on the same strip workers
+    with the same maps; when a worker dies the match reports it and the next match starts fresh workers."""
+    import os
+    import signal
+    from concurrent.futures.process import BrokenProcessPool
+
+    from ici_cli.match.numpy_backend import strip_pool
+
+    first, _ = _sample_match(sample_stack, strip_length=400, workers=2)
+    pool = strip_pool(2)
+    second, _ = _sample_match(sample_stack, strip_length=400, workers=2)
+    assert strip_pool(2) is pool
+    assert np.array_equal(first.disparity, second.disparity, equal_nan=True)
+    for pid in list(pool._processes):  # a worker killed (out of memory, say) between two matches
+        os.kill(pid, signal.SIGKILL)
+    with pytest.raises(BrokenProcessPool):
+        _sample_match(sample_stack, strip_length=400, workers=2)
+    third, _ = _sample_match(sample_stack, strip_length=400, workers=2)
+    assert strip_pool(2) is not pool
+    assert np.array_equal(first.disparity, third.disparity, equal_nan=True)
+
+
 @pytest.mark.slow
 def test_the_label_step_does_not_change_the_heights(sample_stack):
     """10 µm and 25 µm labels: the coarse grid is the same, so are the heights (to 0.5 µm in the median)."""

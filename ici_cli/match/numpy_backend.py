@@ -404,6 +404,36 @@ def _strip_worker() -> None:
     keep_freed_memory(large_arrays=True)
 
 
+_STRIP_POOLS: dict = {}
+
+
+def strip_pool(workers: int):
+    """The pool of ``workers`` strip worker processes, started on first use and kept for the process's later
+    matches: a batch (``ici run``, ``--watch``) matches capture after capture, and a fresh pool costs each of them
+    the workers' start-up and their first strip's cold memory (a 2500-trigger strip 1.2 s warm, about twice that
+    in a fresh process). A one-shot command starts it once either way; its workers exit with it."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = _STRIP_POOLS.get(workers)
+    if pool is None:
+        if not _STRIP_POOLS:
+            import atexit
+
+            # shut down while the interpreter's modules are still there (a pool collected at teardown reports
+            # an AttributeError from its weakref callback)
+            atexit.register(_close_strip_pools)
+        # spawn: fresh interpreters, pinned to one thread before NumPy and OpenCV start their thread pools
+        pool = _STRIP_POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                                           initializer=_strip_worker)
+    return pool
+
+
+def _close_strip_pools() -> None:
+    while _STRIP_POOLS:
+        _STRIP_POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
+
+
 def _match_strip(task) -> tuple[MatchResult, dict]:
     """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s).
 
@@ -541,13 +571,14 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×
         # from a second thread but nearly 2× from a second process; the strips are the same for any number of
         # workers, so is the result (tested bit for bit)
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_strip_worker) as pool:
+        pool = strip_pool(workers)
+        try:
             out = _stitched(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
                                            total=len(strips)), 0 if transposed else axis, length, timings)
+        except BaseException:  # a worker that died, or an interrupt: no strip of this match runs on
+            _STRIP_POOLS.pop(workers, None)
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
     else:
         out = _stitched(map(_match_strip, tasks), 0 if transposed else axis, length, timings)
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
