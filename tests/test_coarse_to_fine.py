@@ -336,3 +336,54 @@ def test_the_narrow_normalisation_next_to_depth_edges_equals_it_over_the_whole_i
     np.testing.assert_allclose(reference, blend(views[0], weight), rtol=0, atol=1e-6)
     for got, want in zip(views_n, expected):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+
+
+def test_the_weighted_median_in_tiles_is_the_same_in_a_strip_as_in_the_whole_image():
+    """The denoising after the refinement filters tiles at fixed places of the whole image (OpenCV's filter bins
+    each call's values): a strip with an overlap that holds a tile and the filter's window gives the whole
+    image's values bit for bit in its interior, whatever its first column."""
+    from ici_cli.match.refine import weighted_median
+
+    rng = np.random.default_rng(5)
+    disparity = np.cumsum(rng.normal(0, 0.05, (60, 400)), axis=1).astype(np.float32)
+    guide = rng.integers(0, 256, (60, 400)).astype(np.uint8)
+    whole = weighted_median(disparity, guide, radius=6, tile=40, axis=1, origin=0)
+    for start in (0, 37, 101):
+        stop = start + 200
+        strip = weighted_median(disparity[:, start:stop], guide[:, start:stop], radius=6, tile=40, axis=1,
+                                origin=start)
+        inner = slice(46 if start else 0, 200 - 46)  # 40-column tiles and 6 columns of window from each cut
+        assert np.array_equal(strip[:, inner], whole[:, start:stop][:, inner]), start
+    rows = weighted_median(disparity.T.copy(), guide.T.copy(), radius=6, tile=40, axis=0, origin=0)
+    assert np.array_equal(rows, whole.T)
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_all_nine_views_of_a_light_field_row_and_column_beat_the_best_pair_twice():
+    """HCI antinous: the 9 views of the centre row, and of the centre column, matched coarse to fine with the
+    weighted median after the refinement (``--denoise weighted_median --denoise-radius 6``) are at least 2×
+    better in BadPix(0.07) than the best of the 8 pairs with the reference (the target of the multi-view
+    search; the HCI benchmark's BadPix(0.07), 15 px border). The defaults reach 1.95× / 1.86×."""
+    from conftest import shared_dataset
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_pfm
+    from ici_cli.match import match_views
+
+    folder = shared_dataset("hci_4d_lf") / "antinous"
+    truth = read_pfm(folder / "gt_disp_lowres.pfm")
+
+    def bad(d):
+        return 100 * float(np.mean(~(np.abs(d - truth)[15:-15, 15:-15] <= 0.07)))
+
+    for axis, ids in (("row", [36 + i for i in range(9)]), ("column", [4 + 9 * i for i in range(9)])):
+        views = {i: read_image(folder / f"input_Cam{i:03d}.png") for i in ids}
+        others = [i for i in ids if i != 40]
+        baselines = [ids.index(i) - 4 for i in others]  # PROVENANCE.md: view k steps from Cam040 shift by k·d
+        params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8,
+                                 denoise="weighted_median", denoise_radius=6)
+        pairs = [bad(match_views(views[40], [views[i]], [b], dataclasses.replace(params, search="full", denoise="none"),
+                                 transpose=axis == "column").disparity) for i, b in zip(others, baselines)]
+        nine = bad(match_views(views[40], [views[i] for i in others], baselines, params,
+                               transpose=axis == "column").disparity)
+        assert nine * 2 <= min(pairs), (axis, nine, min(pairs))

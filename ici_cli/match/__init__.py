@@ -47,7 +47,11 @@ class MatchParameters:
     speckle_size: int = 100
     speckle_range: float = 2.0  # px
     median: int = 5
-    denoise: str = "none"  # "weighted_median": edge-aware denoising guided by the reference image
+    # "weighted_median": edge-aware denoising guided by the reference image. After a coarse-to-fine search it
+    # removes the refinement's per-pixel noise (HCI antinous, 9 views: 6.33 → 5.63 % row, 6.26 → 5.76 % column,
+    # radius 6; the simulated rigs' coins 0.58 → 0.34 % mean error) but snaps slanted surfaces towards
+    # fronto-parallel (a slanted plane's mean error 0.005 → 0.010 px), so it is not the default
+    denoise: str = "none"
     denoise_radius: int = 7
     fill: bool = True
     occlusion: str = "sides"  # multi-view: "sides" = use one side's views where the other is occluded

@@ -37,6 +37,10 @@ CONTRAST_FLOOR = 2.0
 FIT_SIGMA = 1.0
 #: a pair's refinement stays within this many labels of the discrete result
 PAIR_CHANGE = 0.5
+#: rows or columns (along the strips) per tile of the weighted median after the refinement, at most the
+#: strips' overlap less the filter's radius, so that every kept pixel's tile lies inside its strip (its bins,
+#: 256 per tile, are then the same in a strip as in the whole image)
+DENOISE_TILE = 40
 #: ``search="auto"`` searches coarse to fine from this many views (besides the reference), on both sides of it
 AUTO_MIN_VIEWS = 4
 #: a side of the views is used alone where its mean residual is below this fraction of the other side's
@@ -390,12 +394,15 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
 
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
-                      valid: np.ndarray, params: MatchParameters, *, from_coarse: bool) -> np.ndarray:
+                      valid: np.ndarray, params: MatchParameters, *, from_coarse: bool, axis: int = 1,
+                      origin: int = 0) -> np.ndarray:
     """A discrete result (filled ``start``, its ``valid`` mask) refined by :func:`refine`, then the final
     filters of ``params`` (median, weighted median; NaN where invalid unless ``params.fill``).
 
     ``from_coarse``: the start is the coarse search's (labels one px of the widest view apart), free to move
-    anywhere; otherwise it is a pair's search over ``params``' own labels and stays within half of one."""
+    anywhere; otherwise it is a pair's search over ``params``' own labels and stays within half of one.
+    ``axis``, ``origin``: the images are a strip cut along that axis of a larger image, starting at ``origin``
+    there (the weighted median's tiles lie at the same places in either)."""
     from ici_cli.match.costs import grey
     from ici_cli.match.refine import median_filter, weighted_median
 
@@ -405,8 +412,12 @@ def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
                           occlusion=params.occlusion, max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step)
     disparity = median_filter(disparity, params.median)
+    # in tiles at fixed places of the whole image: OpenCV's filter bins each call's values, so one call per
+    # strip put a strip's heights 2 µm (median) off the whole capture's
     if params.denoise == "weighted_median":
-        disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius)
+        disparity = weighted_median(disparity, grey(reference), radius=params.denoise_radius,
+                                    tile=max(8, min(DENOISE_TILE, params.strip_overlap - params.denoise_radius)),
+                                    axis=axis, origin=origin)
     if not params.fill:
         disparity = np.where(valid, disparity, np.nan)
     return disparity.astype(np.float32)

@@ -15,6 +15,7 @@ from ici_cli import progress
 from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend, transpose_image
 from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
+    DENOISING,
     fill_holes,
     left_right_consistent,
     median_filter,
@@ -50,8 +51,8 @@ def cost_volume(reference: np.ndarray, other: np.ndarray, params: MatchParameter
 
     if params.cost not in COSTS:
         raise ValueError(f"unknown cost {params.cost!r} (known: {', '.join(sorted(COSTS))})")
-    if params.denoise not in ("none", "weighted_median"):
-        raise ValueError(f"unknown denoising {params.denoise!r} (known: none, weighted_median)")
+    if params.denoise not in DENOISING:
+        raise ValueError(f"unknown denoising {params.denoise!r} (known: {', '.join(DENOISING)})")
     cost = COSTS[params.cost]
     window = tuple(params.census_window)
     shifts = params.labels * baseline
@@ -440,7 +441,7 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
     A task of a transposed problem holds its strip in the images' own orientation: the worker transposes it,
     and its maps back, so that the parent never copies the whole stack or its maps for a transposition."""
     reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
-        masks_part, transposed, codes = task
+        masks_part, transposed, codes, origin = task
     from ici_cli.match.coarse_to_fine import refined_disparity
 
     if transposed:
@@ -462,7 +463,7 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
     if fine or continuous:
         t = time.perf_counter()
         result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
-                                             result.valid, params, from_coarse=fine)
+                                             result.valid, params, from_coarse=fine, axis=axis, origin=origin)
         if masks_part is not None and masks_part.reference is not None:
             result.disparity[~masks_part.reference] = np.nan
         timings["refine_continuous"] = time.perf_counter() - t
@@ -562,7 +563,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         edges = ((True, True, start == 0, stop == length) if axis else (start == 0, stop == length, True, True))
         return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
                 keep_stop - start, pair, fine, continuous, masks_part, transposed,
-                {"census_window": tuple(params.census_window), "edges": edges} if codes else None)
+                {"census_window": tuple(params.census_window), "edges": edges} if codes else None, start)
 
     timings: dict = {}
     tasks = map(task, strips)  # cut one strip at a time where they run here

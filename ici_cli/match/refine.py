@@ -125,10 +125,44 @@ def median_filter(disparity: np.ndarray, size: int) -> np.ndarray:
     return cv2.medianBlur(np.ascontiguousarray(disparity, np.float32), size)
 
 
-def weighted_median(disparity: np.ndarray, guide: np.ndarray, *, radius: int = 7, sigma: float = 25.5) -> np.ndarray:
+#: the matcher's ``denoise`` values
+DENOISING = ("none", "weighted_median")
+
+
+def weighted_median(disparity: np.ndarray, guide: np.ndarray, *, radius: int = 7, sigma: float = 25.5,
+                    tile: int | None = None, axis: int = 1, origin: int = 0) -> np.ndarray:
     """Edge-aware denoising: the median of the window weighted by intensity similarity to the centre
     (Zhang et al. 2014, OpenCV contrib ``ximgproc.weightedMedianFilter``): noise in flat regions is
-    smoothed while depth edges that follow image edges stay sharp. NaN-free float input."""
+    smoothed while depth edges that follow image edges stay sharp. NaN-free float input.
+
+    OpenCV's filter puts the disparities into 256 bins of equal count (every output is one of the input
+    values, 256 of them at most per call). The guide is taken in steps of 4 grey levels: against the
+    weights' σ of 25.5 levels that changes nothing measurable (HCI antinous within 0.01 point) and takes a
+    2500-trigger line-scan strip's filter from 0.63 to 0.42 s.
+
+    ``tile``: filter tiles of this many rows (``axis`` 0) or columns (1) one at a time, each with its window's
+    margin, at multiples of ``tile`` from the whole image's first (this image's first is ``origin`` there):
+    the bins are then those of a tile, finer than one image's 256 and the same in an image and in any
+    strip of it whose overlap holds the tile (line-scan strips: 48 triggers of overlap, tiles of 40)."""
     import cv2
 
-    return cv2.ximgproc.weightedMedianFilter(as_uint8(guide), np.ascontiguousarray(disparity, np.float32), radius, sigma)
+    levels = as_uint8(guide) // np.uint8(GUIDE_STEP) * np.uint8(GUIDE_STEP) + np.uint8(GUIDE_STEP // 2)
+    d = np.ascontiguousarray(disparity, np.float32)
+    if tile is None:
+        return cv2.ximgproc.weightedMedianFilter(levels, d, radius, sigma)
+    out = np.empty_like(d)
+    length = d.shape[axis]
+    first = -(origin % tile)  # tiles start at multiples of ``tile`` in the whole image's coordinates
+    for t0 in range(first, length, tile):
+        k0, k1 = max(0, t0), min(length, t0 + tile)
+        a, b = max(0, k0 - radius), min(length, k1 + radius)
+        part = (slice(None), slice(a, b)) if axis else (slice(a, b), slice(None))
+        kept = (slice(None), slice(k0 - a, k1 - a)) if axis else (slice(k0 - a, k1 - a), slice(None))
+        into = (slice(None), slice(k0, k1)) if axis else (slice(k0, k1), slice(None))
+        out[into] = cv2.ximgproc.weightedMedianFilter(np.ascontiguousarray(levels[part]),
+                                                      np.ascontiguousarray(d[part]), radius, sigma)[kept]
+    return out
+
+
+#: grey levels per step of the weighted median's guide
+GUIDE_STEP = 4
