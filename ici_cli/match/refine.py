@@ -152,15 +152,17 @@ def weighted_median(disparity: np.ndarray, guide: np.ndarray, *, radius: int = 7
         return cv2.ximgproc.weightedMedianFilter(levels, d, radius, sigma)
     out = np.empty_like(d)
     length = d.shape[axis]
+    def along(start, stop):  # rows or columns start … stop along ``axis``
+        return (slice(None), slice(start, stop)) if axis else (slice(start, stop), slice(None))
+
     first = -(origin % tile)  # tiles start at multiples of ``tile`` in the whole image's coordinates
     for t0 in range(first, length, tile):
         k0, k1 = max(0, t0), min(length, t0 + tile)
         a, b = max(0, k0 - radius), min(length, k1 + radius)
-        part = (slice(None), slice(a, b)) if axis else (slice(a, b), slice(None))
-        kept = (slice(None), slice(k0 - a, k1 - a)) if axis else (slice(k0 - a, k1 - a), slice(None))
-        into = (slice(None), slice(k0, k1)) if axis else (slice(k0, k1), slice(None))
-        out[into] = cv2.ximgproc.weightedMedianFilter(np.ascontiguousarray(levels[part]),
-                                                      np.ascontiguousarray(d[part]), radius, sigma)[kept]
+        part = along(a, b)
+        out[along(k0, k1)] = cv2.ximgproc.weightedMedianFilter(np.ascontiguousarray(levels[part]),
+                                                               np.ascontiguousarray(d[part]), radius,
+                                                               sigma)[along(k0 - a, k1 - a)]
     return out
 
 
