@@ -55,6 +55,18 @@ def coin_thickness_error(grid, coin) -> float:
     return 100 * (near["coin"].difference_um / 1000 / coin["thickness_mm"] - 1)
 
 
+def coin_errors(grid, coins) -> list[tuple[float, float]]:
+    """% thickness error of each coin, (its centre above the calibrated stage plane, against a strip of bare
+    stage just downstream as :func:`coin_thickness_error`). The first is the issue's measure; the second
+    extrapolates a plane fitted to a 3 mm strip over 10 mm to the coin's centre and so carries that strip's
+    noise, ×3 or more."""
+    from ici_cli.measure import measure
+
+    stats = {s.name: s for s in measure(grid.heights, regions(grid, {"steps": [], "coins": coins}))}
+    return [(100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1), coin_thickness_error(grid, c))
+            for c in coins]
+
+
 def calibrate(output: Path) -> None:
     """`ici calibrate ici` from the sample's board views, as the README's main job runs it."""
     ici("calibrate", "ici", "--intrinsics", f"{SAMPLE}/calibration_images/intrinsics/*.png", "--transport",
@@ -130,10 +142,11 @@ def main() -> None:
             stats = {s.name: s for s in measure(grid.heights, regions(grid, objects["objects"]))}
             steps = [s for s in objects["objects"]["steps"]]
             errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in steps]
-            coins = {c["name"]: 100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1)
-                     for c in objects["objects"]["coins"]}
-            # as a user measures a coin: its centre against a strip of bare stage just downstream (--reference)
-            relative = {coin["name"]: coin_thickness_error(grid, coin) for coin in objects["objects"]["coins"]}
+            # above the stage plane, and as a user measures a coin: against bare stage just downstream (--reference)
+            both = dict(zip([c["name"] for c in objects["objects"]["coins"]],
+                            coin_errors(grid, objects["objects"]["coins"])))
+            coins = {name: e[0] for name, e in both.items()}
+            relative = {name: e[1] for name, e in both.items()}
             truth = truth_on_grid(grid, gt, objects["height_map_grid"])
             error = grid.heights - truth
             inner = np.isfinite(error)

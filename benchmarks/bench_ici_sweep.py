@@ -17,7 +17,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.bench_ici import coin_thickness_error, regions  # noqa: E402
+from benchmarks.bench_ici import coin_errors, regions  # noqa: E402
 from benchmarks.common import run_ici as ici, table  # noqa: E402
 
 
@@ -56,14 +56,13 @@ def run(work: Path, skew: float, rows: int) -> list:
         grid = height_map(points, heights, rect.camera)
         boxes = regions(grid, {"steps": objects["steps"], "coins": objects["coins"]})
         stats = {s.name: s for s in measure(grid.heights, boxes)}
-        plane = [100 * (stats[c["name"]].median_um / 1000 / c["thickness_mm"] - 1) for c in objects["coins"]]
         above = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
         first = objects["steps"][0]
         base = stats[f"step {first['height_mm']}"].median_um / 1000
         # each step's median height minus the first step's (no plane extrapolated over 24 mm), against the truth
         errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - base - (s["height_mm"] - first["height_mm"])
                   for s in objects["steps"][1:]]
-        coins = [coin_thickness_error(grid, coin) for coin in objects["coins"]]
+        plane, coins = zip(*coin_errors(grid, objects["coins"]))
         out.append([f"{skew}°", rows, label, f"{1000 * np.sqrt(np.mean(np.square(above))):.1f}",
                     f"{1000 * np.sqrt(np.mean(np.square(errors))):.1f}",
                     f"{coins[0]:+.2f} % / {plane[0]:+.2f} %", f"{coins[1]:+.2f} % / {plane[1]:+.2f} %"])

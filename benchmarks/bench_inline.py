@@ -105,9 +105,10 @@ def throughput(quick: bool) -> str:
             + "\n\n" + "\n".join(lines))
 
 
-def _heights(work: Path, calib: Path, match: Path, objects: dict) -> tuple[float, list[float]]:
-    """Steps RMS error above the stage plane (µm) and coin thickness errors against the nearby stage (%)."""
-    from benchmarks.bench_ici import coin_thickness_error, regions
+def _heights(work: Path, calib: Path, match: Path, objects: dict) -> tuple[float, list[tuple[float, float]]]:
+    """Steps RMS error above the stage plane (µm) and each coin's thickness error (%), above the calibrated stage
+    plane and against the nearby stage."""
+    from benchmarks.bench_ici import coin_errors, regions
     from ici_cli.heights import height_map, line_scan_points
     from ici_cli.io.calibration import read_calibration
     from ici_cli.io.maps import read_map
@@ -119,7 +120,7 @@ def _heights(work: Path, calib: Path, match: Path, objects: dict) -> tuple[float
     grid = height_map(points, heights, rect.camera)
     stats = {s.name: s for s in measure(grid.heights, regions(grid, objects))}
     errors = [stats[f"step {s['height_mm']}"].median_um / 1000 - s["height_mm"] for s in objects["steps"]]
-    coins = [coin_thickness_error(grid, coin) for coin in objects["coins"]]
+    coins = coin_errors(grid, objects["coins"])
     return 1000 * float(np.sqrt(np.mean(np.square(errors)))), coins
 
 
@@ -128,7 +129,7 @@ def accuracy(quick: bool) -> str:
     rigs = [("sample", None)] + ([] if quick else [(f"skew {s}°, {r} rows", (s, r))
                                                   for s, r in ((0.0, 9), (2.0, 9), (5.0, 9), (2.0, 5), (2.0, 13))])
     rows = []
-    within = 0
+    within = within_near = 0
     coins_total = 0
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -150,15 +151,20 @@ def accuracy(quick: bool) -> str:
                     "--search", search, *extra, "-o", out)
                 rms, coins = _heights(work, calib, out, objects)
                 if search == "coarse-to-fine" and not extra:
-                    within += sum(abs(c) <= 1.0 for c in coins)
+                    within += sum(abs(plane) <= 1.0 for plane, _ in coins)
+                    within_near += sum(abs(near) <= 1.0 for _, near in coins)
                     coins_total += len(coins)
-                cells += [f"{rms:.1f}", " / ".join(f"{c:+.2f} %" for c in coins)]
+                cells += [f"{rms:.1f}", " / ".join(f"{plane:+.2f} %" for plane, _ in coins),
+                          " / ".join(f"{near:+.2f} %" for _, near in coins)]
             rows.append(cells)
-    return ("Heights (estimated calibration, labels of 25 µm; steps above the calibrated stage plane, coins 10 c / "
-            "2 c against a strip of stage just downstream), coarse-to-fine against the full search on the same stack\n\n"
-            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins", "full: steps RMS µm",
-                     "full: coins"], rows)
-            + f"\n\nCoins within 1 % with coarse-to-fine: {within} of {coins_total}")
+    return ("Heights (estimated calibration, labels of 25 µm; steps above the calibrated stage plane; coins 10 c / "
+            "2 c above the calibrated stage plane, and against a strip of bare stage just downstream as `ici measure "
+            "--reference` does), coarse-to-fine against the full search on the same stack\n\n"
+            + table(["rig", "coarse-to-fine: steps RMS µm", "coarse-to-fine: coins vs stage plane",
+                     "coarse-to-fine: coins vs nearby stage", "full: steps RMS µm", "full: coins vs stage plane",
+                     "full: coins vs nearby stage"], rows)
+            + f"\n\nCoins within 1 % with coarse-to-fine: {within} of {coins_total} against the stage plane, "
+            f"{within_near} of {coins_total} against the nearby stage")
 
 
 def light_field() -> str:
