@@ -187,8 +187,8 @@ def _grid(chunks, camera: MultiLineScanCamera, spacing_mm, basis, origin) -> Hei
     # the nearest cell centre is monotonic in the coordinate: the last cell is the largest coordinate's
     shape = (int(np.rint((high[1] - b0) / spacing)) + 1, int(np.rint((high[0] - a0) / spacing)) + 1)
     cells = shape[0] * shape[1]
-    total = np.zeros(cells + 1)
-    count = np.zeros(cells + 1, np.int64)
+    total = np.zeros(cells)
+    count = np.zeros(cells, np.int64)
     for a, b, values in chunks():
         ok = np.isfinite(values)
         ok &= np.isfinite(a)
@@ -197,13 +197,25 @@ def _grid(chunks, camera: MultiLineScanCamera, spacing_mm, basis, origin) -> Hei
         row = _cell(b, b0, spacing, holes)
         row *= shape[1]
         row += _cell(a, a0, spacing, holes)
-        if holes is not None:
-            row[holes] = cells  # one extra bin gathers what has no point, dropped below
+        # a chunk of triggers covers a band of the grid's rows: its sums over that band's cells only (bins over
+        # the whole grid for each chunk were a fresh 8-million-cell array to allocate and add, twice per chunk)
+        if holes is None:
+            first, last = int(row.min()), int(row.max())
+        else:
+            if not ok.any():
+                continue
+            first, last = int(np.min(row, where=ok, initial=cells)), int(np.max(row, where=ok, initial=0))
+            row[holes] = first  # counted in the band's first cell with no weight, taken out of its count below
             values = np.where(holes, 0.0, values)
-        total += np.bincount(row, weights=values, minlength=cells + 1)
-        count += np.bincount(row, minlength=cells + 1)
+        row -= first
+        band = slice(first, last + 1)
+        total[band] += np.bincount(row, weights=values, minlength=last + 1 - first)
+        counts = np.bincount(row, minlength=last + 1 - first)
+        if holes is not None:
+            counts[0] -= np.count_nonzero(holes)
+        count[band] += counts
     grid = np.full(cells, np.nan, np.float32)
-    np.divide(total[:-1], count[:-1], out=grid, where=count[:-1] > 0, casting="unsafe")  # float64 mean, float32 map
+    np.divide(total, count, out=grid, where=count > 0, casting="unsafe")  # float64 mean, float32 map
     return HeightMap(grid.reshape(shape), float(a0), float(b0), spacing, origin, basis)
 
 

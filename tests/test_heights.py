@@ -90,6 +90,7 @@ def test_the_height_map_in_chunks_of_triggers_is_the_one_in_one_piece(rig, monke
     rng = np.random.default_rng(2)
     disparity = rng.uniform(0, 1.5, (200, rect.u_virtual.size))
     disparity[rng.random(disparity.shape) < 0.1] = np.nan
+    disparity[60:80] = np.nan  # chunks without a point (each chunk is binned over its own band of cells)
     surface = line_scan_surface(disparity, rect)
     whole = surface_height_map(surface, camera)
     monkeypatch.setattr(heights, "CHUNK_POINTS", 7 * rect.u_virtual.size)
