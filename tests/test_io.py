@@ -228,3 +228,20 @@ def test_a_tiff_that_declares_more_pixels_than_it_holds_is_refused(tmp_path):
     (tmp_path / "corrupt.tif").write_bytes(bytes(data))
     with pytest.raises(InputError, match="declares 60000×60000 uint8 pixels"):
         read_tiff(tmp_path / "corrupt.tif")
+
+
+def test_a_preview_spans_the_maps_1st_to_99th_percentile_also_for_long_and_sparse_maps():
+    """colorize takes its default range from at most ~1 M of a long map's values: the colours still span the
+    map's own 1st…99th percentiles (to a colour step), and a sparse map's few values still set the range."""
+    from ici_cli.io.maps import colorize
+
+    rng = np.random.default_rng(5)
+    values = rng.normal(0.0, 1.0, (4000, 1000)).astype(np.float32)  # 4 M values
+    lo, hi = np.percentile(values, [1, 99])
+    grey = colorize(values, colormap="gray")[..., 0].astype(float)
+    expected = np.clip((values - lo) / (hi - lo) * 255, 0, 255)
+    assert np.abs(grey - expected).max() <= 2.0  # within two of 256 grey levels
+    sparse = np.full((3000, 1000), np.nan, np.float32)
+    sparse[1234, 567], sparse[2001, 1] = 5.0, 7.0  # odd flat indices: between the samples of every 2nd value
+    grey = colorize(sparse, colormap="gray")[..., 0]
+    assert grey[1234, 567] < 10 and grey[2001, 1] > 245 and not grey[0, 0]

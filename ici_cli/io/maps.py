@@ -155,7 +155,12 @@ def colorize(values: np.ndarray, *, vmin: float | None = None, vmax: float | Non
     finite = np.isfinite(values)
     everywhere = bool(finite.all())  # the usual case: whole-array passes, no masked copies (8 Mpx maps)
     if vmin is None or vmax is None:
-        sample = values if everywhere else values[finite]
+        # the percentiles of at most ~1 M evenly spread values: a preview's range to a fraction of a colour step,
+        # without the copy of a whole long map that np.percentile partitions (0.4 s at 8 Mpx in a busy command)
+        sample = values.reshape(-1)[::max(1, values.size >> 20)]
+        sample = sample[np.isfinite(sample)]
+        if not sample.size and not everywhere:  # a sparse map whose few values the stride missed
+            sample = values[finite]
         lo, hi = np.percentile(sample, [1, 99]) if sample.size else (0.0, 1.0)
         vmin = lo if vmin is None else vmin
         vmax = hi if vmax is None else vmax
