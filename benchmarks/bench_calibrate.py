@@ -6,6 +6,7 @@ Run: .venv/bin/python benchmarks/bench_calibrate.py
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import tempfile
@@ -88,11 +89,13 @@ def line_scan(work: Path) -> str:
             u = np.array([rectified_position(rect, i, triggers[i], columns[i])[1] for i in range(true.n_views)])
             drift.append(float(np.sqrt(np.mean((u - u.mean(axis=0)) ** 2))))
         fx = 100 * (ours.camera.K[0, 0] / true.camera.K[0, 0] - 1)
-        rows.append([f"{skew}°", t3, f"{fx:+.3f}", f"{angle:.4f}", "yes" if angle < 0.01 else "NO", f"{step:+.4f}",
+        sigma = json.loads((folder / "calib.json").read_text())["info"]["report"]["transport"]["direction_sigma_deg"]
+        rows.append([f"{skew}°", t3, f"{fx:+.3f}", f"{angle:.4f}", f"{sigma:.4f}", "yes" if angle < 0.01 else "NO",
+                     f"{step:+.4f}",
                      "yes" if abs(step) < 0.1 else "NO", f"{drift[0]:.4f}", f"{drift[1]:.2f}"])
     return ("Multi-line-scan calibration on simulated captures (9 rows, 12 + 5 board views); the u' spread is the RMS "
             "over views of where one stage point lands after rectification\n\n"
-            + table(["skew", "t3", "fx error %", "t error (°)", "< 0.01°", "step error %", "< 0.1 %",
+            + table(["skew", "t3", "fx error %", "t error (°)", "t 1σ reported (°)", "< 0.01°", "step error %", "< 0.1 %",
                      "u' spread calibrated (px)", "u' spread uncalibrated (px)"], rows))
 
 

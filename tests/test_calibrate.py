@@ -460,3 +460,58 @@ def test_kitti_import_offers_the_colour_pair(tmp_path):
     assert set(rig.pairs) == {"cam0-cam1", "cam2-cam3"}
     assert rig.baseline_mm("cam0-cam1") == pytest.approx(537.15, abs=0.01)  # 387.5744 / 721.5377 m
     assert rig.baseline_mm("cam2-cam3") == pytest.approx(532.72, abs=0.05)
+
+
+def _transport_views(seed, noise_px=0.05):
+    """A line-scan camera's calibration views with known truth: 12 board poses for the intrinsics and a board
+    lying on the stage, seen after 0 … 160 triggers of 0.125 mm along t; corners with Gaussian noise."""
+    from ici_cli.calibrate.boards import Detection
+    from ici_cli.cameras import PinholeCamera, project
+    from ici_cli.simulate.boards import Checkerboard, board_poses
+
+    true = PinholeCamera(np.array([[2000.0, 0, 642.3], [0, 2000.0, 510.4], [0, 0, 1]]),
+                         np.array([-0.08, 0.05, 0.0, 0.0, 0.0]), (1280, 1024))
+    board = Checkerboard((9, 6), 8.0)
+    rng = np.random.default_rng(seed)
+    points = board.corners()
+
+    def seen(camera_points):
+        pixels = project(true, camera_points)
+        assert np.all((pixels >= 0) & (pixels < [1280, 1024]))
+        return Detection(pixels + rng.normal(0, noise_px, pixels.shape), points, np.arange(len(points)), (1280, 1024))
+
+    views = {f"pose {i}": seen(points @ p.R.T + p.t) for i, p in enumerate(
+        board_poses(rng, board, count=12, distance_mm=(230.0, 270.0), look_at=np.array([0.0, 0.0, 1.0]),
+                    tilt_deg=35.0, spread_mm=15.0))}
+    t = np.array([0.0349, 0.9991, 0.0201]) / np.linalg.norm([0.0349, 0.9991, 0.0201])
+    R = cv2_rotation(np.array([0.02, -0.01, 0.015]))
+    origin = np.array([-32.0, -30.0, 250.0])
+    triggers = {f"stage {k}.png": k for k in (0, 40, 80, 120, 160)}
+    stage = {n: seen(points @ R.T + origin + k * 0.125 * t) for n, k in triggers.items()}
+    return t, views, stage, triggers
+
+
+def cv2_rotation(rvec):
+    import cv2
+
+    return cv2.Rodrigues(rvec.reshape(3, 1))[0]
+
+
+def test_the_transport_uncertainty_is_the_spread_of_its_errors():
+    """The calibration's 1σ of the transport direction (a joint model of the intrinsics, every board pose and the
+    stage line) against the truth: over 16 noise draws its RMS error is the predicted σ, within the ±35 % that
+    16 draws of a 2-D error allow (measured: 0.034° against 0.036°)."""
+    from ici_cli.calibrate.linescan import calibrate_transport, transport_uncertainty
+    from ici_cli.calibrate.pinhole import calibrate_camera
+
+    errors, sigmas, fixed = [], [], []
+    for seed in range(16):
+        t, views, stage, triggers = _transport_views(seed)
+        intrinsics = calibrate_camera(views | stage)
+        transport = calibrate_transport(intrinsics.camera, stage, triggers)
+        u = transport_uncertainty(intrinsics, views, stage, triggers, transport)
+        errors.append(np.degrees(np.arccos(np.clip(transport.transport_direction @ t, -1, 1))))
+        sigmas.append(u.direction_deg)
+        assert u.principal_point_px[0] > 0 and u.focal_percent > 0
+    rms, sigma = float(np.sqrt(np.mean(np.square(errors)))), float(np.mean(sigmas))
+    assert 0.65 < rms / sigma < 1.35, (rms, sigma)

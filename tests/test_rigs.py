@@ -96,3 +96,21 @@ def test_the_mirrored_rig_is_the_mirror_image_of_the_upright_one():
     height = lambda cam, X: cam.stage_plane.distance_mm - X @ cam.stage_plane.normal  # noqa: E731
     assert np.allclose(height(upright, points), height(mirror, points * flip))
     assert mirror.column_offset + mirror.width == width - upright.column_offset
+
+
+@pytest.mark.slow
+def test_the_calibration_says_how_well_its_views_determine_the_transport(rig):
+    """`ici calibrate ici` reports the transport direction's 1σ from every corner (intrinsics, board poses and the
+    stage line in one model): the estimate's error against the rig's true direction lies within 3σ, and the
+    narrow-field lens, whose views leave its principal point uncertain by a pixel (0.019–0.030° off,
+    docs/calibration.md), reports more than the 0.01° asked, which is what the calibration warns about."""
+    name, work, folder = rig
+    report = json.loads((work / "estimated.json").read_text())["info"]["report"]
+    estimated = json.loads((work / "estimated.json").read_text())["line_scan_cameras"]["ici"]["transport_direction"]
+    true = json.loads((folder / "calibration.json").read_text())["line_scan_cameras"]["ici"]["transport_direction"]
+    error = float(np.degrees(np.arccos(np.clip(np.dot(estimated, true) / np.linalg.norm(estimated)
+                                               / np.linalg.norm(true), -1, 1))))
+    sigma = report["transport"]["direction_sigma_deg"]
+    assert 0 < sigma and error <= 3 * sigma, (name, error, sigma)
+    if name.startswith("narrow-field"):
+        assert sigma > 0.01 and max(report["intrinsics"]["principal_point_sigma_px"]) > 0.5, sigma

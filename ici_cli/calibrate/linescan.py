@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ici_cli.calibrate.boards import Detection
-from ici_cli.calibrate.pinhole import CalibrationFailed
+from ici_cli.calibrate.pinhole import CalibrationFailed, CameraCalibration
 from ici_cli.cameras import PinholeCamera, Plane, project
 
 
@@ -28,6 +28,18 @@ class TransportCalibration:
     rms_px: float
     per_image_rms_px: dict[str, float]
     line_residual_mm: float  # largest distance of a separately estimated board position from the fitted line
+    #: the fit's parameters: the board's rotation vector and origin at trigger 0 (mm), the motion per trigger b (mm)
+    parameters: np.ndarray | None = None
+
+
+@dataclass
+class TransportUncertainty:
+    """How well the views determine the calibration (1σ): the transport direction's angle (°, the RMS of its
+    error), the principal point (px) and the focal length (%)."""
+
+    direction_deg: float
+    principal_point_px: tuple[float, float]
+    focal_percent: float
 
 
 def _rotation(rvec: np.ndarray) -> np.ndarray:
@@ -125,4 +137,67 @@ def calibrate_transport(camera: PinholeCamera, detections: dict[str, Detection],
         per_image[n] = float(np.sqrt(np.mean(residual[start:start + c] ** 2)))
         start += c
     return TransportCalibration(t, step, Plane(normal, distance), float(np.sqrt(np.mean(residual**2))), per_image,
-                                line_residual)
+                                line_residual, x)
+
+
+#: OpenCV's distortion coefficients by name, as a distortion model lists them
+_DISTORTION_INDEX = {"k1": 0, "k2": 1, "p1": 2, "p2": 3, "k3": 4}
+
+
+def transport_uncertainty(intrinsics: CameraCalibration, free_views: dict[str, Detection],
+                          stage: dict[str, Detection], triggers: dict[str, int],
+                          transport: TransportCalibration) -> TransportUncertainty:
+    """1σ of the transport direction, principal point and focal length from every corner at once.
+
+    The two steps (intrinsics from all views, then the transport with the intrinsics fixed) hide what the
+    intrinsics' own uncertainty does to t: a principal point off by a pixel tilts t. Here one model holds
+    them all — the intrinsics and the fitted distortion terms, a free pose for each view of ``free_views``
+    (names of ``intrinsics.board_poses``), and the stage's board at trigger 0 with its motion per trigger for
+    the ``stage`` views — and its covariance at the estimates, (JᵀJ)⁻¹ times the residual variance, is
+    propagated to the angle of t (tested against the spread of the errors over noise draws). A joint fit from
+    there moved t by 0.0003–0.001° on simulated rigs and the residual not at all: the estimates are the joint
+    optimum, their covariance is what this adds."""
+    import cv2
+
+    from ici_cli.cameras import PinholeCamera
+
+    camera = intrinsics.camera
+    distortion = np.zeros(5)
+    distortion[: min(5, len(camera.distortion))] = np.asarray(camera.distortion, np.float64)[:5]
+    terms = [_DISTORTION_INDEX[t] for t in intrinsics.distortion_model.split() if t in _DISTORTION_INDEX]
+    if not terms:  # a model given by flags: the terms that are not zero
+        terms = [i for i in range(5) if distortion[i] != 0]
+    names = [n for n in free_views if n in intrinsics.board_poses]
+    stage_names = sorted(stage, key=lambda n: triggers[n])
+    x0 = [camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2], *distortion[terms]]
+    n_camera = len(x0)
+    for name in names:
+        pose = intrinsics.board_poses[name]
+        x0 += [*cv2.Rodrigues(np.asarray(pose.R, np.float64))[0].ravel(), *np.asarray(pose.t, np.float64)]
+    x0 = np.array([*x0, *transport.parameters], np.float64)
+
+    def residuals(x):
+        d = distortion.copy()
+        d[terms] = x[4:n_camera]
+        model = PinholeCamera(np.array([[x[0], 0, x[2]], [0, x[1], x[3]], [0, 0, 1.0]]), d, camera.image_size)
+        out = []
+        for j, name in enumerate(names):
+            q = x[n_camera + 6 * j: n_camera + 6 * j + 6]
+            seen = free_views[name]
+            out.append((project(model, seen.points @ _rotation(q[:3]).T + q[3:]) - seen.pixels).ravel())
+        line = x[n_camera + 6 * len(names):]
+        out.append(_residuals(line, model, [stage[n].points for n in stage_names],
+                              [stage[n].pixels for n in stage_names], [triggers[n] for n in stage_names]))
+        return np.concatenate(out)
+
+    r = residuals(x0)
+    steps = np.maximum(np.abs(x0) * 1e-7, 1e-9)
+    J = np.stack([(residuals(x0 + np.eye(x0.size)[i] * steps[i]) - r) / steps[i] for i in range(x0.size)], axis=1)
+    covariance = np.linalg.pinv(J.T @ J) * float(r @ r) / max(r.size - x0.size, 1)
+    b = x0[-3:]
+    t = b / np.linalg.norm(b)
+    across = (np.eye(3) - np.outer(t, t)) / np.linalg.norm(b)  # d(t)/d(b): only b's part across t turns t
+    angle = np.sqrt(max(float(np.trace(across @ covariance[-3:, -3:] @ across.T)), 0.0))
+    return TransportUncertainty(float(np.degrees(angle)),
+                                (float(np.sqrt(covariance[2, 2])), float(np.sqrt(covariance[3, 3]))),
+                                float(100 * np.sqrt(covariance[0, 0]) / x0[0]))

@@ -235,7 +235,7 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     """
     import numpy as np
 
-    from ici_cli.calibrate.linescan import calibrate_transport
+    from ici_cli.calibrate.linescan import calibrate_transport, transport_uncertainty
     from ici_cli.calibrate.pinhole import CalibrationFailed, calibrate_camera
     from ici_cli.cameras import MultiLineScanCamera
     from ici_cli.errors import InputError, OutputExists, ProcessingError
@@ -290,6 +290,8 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
         single = calibrate_camera(intrinsics_views, reject_factor=reject_factor)
         transport = calibrate_transport(single.camera, found, {n: positions[n] for n in found},
                                         board_thickness_mm=board_thickness_mm)
+        uncertainty = transport_uncertainty(single, {f"pose {k}": d for k, d in views.items()}, found,
+                                            {n: positions[n] for n in found}, transport)
     except CalibrationFailed as exc:
         raise ProcessingError(str(exc)) from exc
     if capture_path is not None:
@@ -308,11 +310,14 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
         "intrinsics": {"rms_px": round(single.rms_px, 4), "views": len(single.per_view_rms_px),
                        "rejected": single.rejected, "not_found": missed,
                        "distortion_model": single.distortion_model, "coverage": single.coverage.describe(),
+                       "principal_point_sigma_px": [round(v, 3) for v in uncertainty.principal_point_px],
+                       "focal_sigma_percent": round(uncertainty.focal_percent, 4),
                        # a few px past the outermost corner the model holds: 5 % of the sensor's height
                        "covers_sensor_rows": single.coverage.covers_rows(
                            rows, margin_px=0.05 * single.camera.image_size[1])},
         "transport": {"direction": [round(float(v), 7) for v in transport.transport_direction],
                       "angle_to_sensor_columns_deg": round(angle, 4), "step_mm": round(transport.step_mm, 7),
+                      "direction_sigma_deg": round(uncertainty.direction_deg, 4),
                       "rms_px": round(transport.rms_px, 4), "line_residual_mm": round(transport.line_residual_mm, 4),
                       "per_image_rms_px": {k: round(v, 4) for k, v in transport.per_image_rms_px.items()},
                       "not_found": stage_missed},
@@ -326,8 +331,9 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
     lines = [f"calibrated the line-scan camera into {output}",
              f"  intrinsics: RMS {report['intrinsics']['rms_px']} px over {report['intrinsics']['views']} views, "
              f"distortion {single.distortion_model}; {single.coverage.describe()}",
-             f"  transport: t = {report['transport']['direction']}, {report['transport']['step_mm']} mm/trigger, "
-             f"RMS {report['transport']['rms_px']} px over {len(found)} positions",
+             f"  transport: t = {report['transport']['direction']} (±{uncertainty.direction_deg:.4f}° 1σ), "
+             f"{report['transport']['step_mm']} mm/trigger, RMS {report['transport']['rms_px']} px over {len(found)} "
+             "positions",
              f"  stage plane: n = {report['stage_plane']['normal']}, {report['stage_plane']['distance_mm']} mm"]
     if not report["intrinsics"]["covers_sensor_rows"]:
         # the lens model is extrapolated on the rows the capture reads: say so, it is the user's to fix
@@ -336,7 +342,19 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
                    "near those rows")
         log.warning(message)
         lines.append(f"  warning: {message}")
+    if uncertainty.direction_deg > TRANSPORT_SIGMA_WARNING_DEG:
+        # the views, not the fit, limit t: say what would determine it better
+        message = (f"these views determine the transport direction to ±{uncertainty.direction_deg:.3f}° (1σ; the "
+                   f"principal point to ±{max(uncertainty.principal_point_px):.1f} px): for "
+                   f"{TRANSPORT_SIGMA_WARNING_DEG}° take the intrinsics from a wider view of the lens (a larger "
+                   "board filling the field at the working distance, or the lens calibrated once on a bench)")
+        log.warning(message)
+        lines.append(f"  warning: {message}")
     emit(ctx, {"output": output, "report": report}, lines)
+
+
+#: the 1σ of the transport direction (°) above which `ici calibrate ici` warns: the heights' tilt error grows with it
+TRANSPORT_SIGMA_WARNING_DEG = 0.01
 
 
 @calibrate.command("import")
