@@ -125,8 +125,8 @@ def radiometric_difference(reference: np.ndarray, others: list[np.ndarray]) -> f
 
     quantiles = np.linspace(0.05, 0.95, 19)
     # every k-th row and column, at most ~1 Mpx: the same quantiles to a fraction of a grey level, and a
-    # 20 000-trigger stack's nine views cost 0.1 s instead of 0.6
-    k = max(1, int(np.sqrt(reference.shape[0] * reference.shape[1] / 1e6)))
+    # 20 000-trigger stack's nine views cost 0.1 s instead of 0.6 (k rounded up: 8.4 Mpx took every 2nd, 2.1 Mpx)
+    k = max(1, int(np.ceil(np.sqrt(reference.shape[0] * reference.shape[1] / 1e6))))
 
     def sampled(image):
         part = image[::k, ::k]
