@@ -188,7 +188,7 @@ def _grid(chunks, camera: MultiLineScanCamera, spacing_mm, basis, origin) -> Hei
     shape = (int(np.rint((high[1] - b0) / spacing)) + 1, int(np.rint((high[0] - a0) / spacing)) + 1)
     cells = shape[0] * shape[1]
     total = np.zeros(cells)
-    count = np.zeros(cells, np.int64)
+    count = np.zeros(cells, np.int32)  # a cell holds a few points: half the fresh memory of int64 counts
     for a, b, values in chunks():
         ok = np.isfinite(values)
         ok &= np.isfinite(a)
