@@ -59,6 +59,23 @@ def test_pinhole_export(tmp_path, rectified_rig):
     assert json.loads(result.output)["results"]["points"] == 220 * 320
 
 
+def test_a_pixel_without_confidence_counts_as_confidence_0(tmp_path, rectified_rig):
+    """A NaN in confidence.tif is a confidence of 0: its point is kept at the default threshold (0) and dropped
+    by any positive --min-confidence."""
+    calib, _ = rectified_rig
+    disparity = np.full((240, 320), 20.0, np.float32)
+    confidence = np.ones_like(disparity)
+    confidence[:30] = np.nan
+    match = _match_dir(tmp_path / "m", disparity, confidence)
+    counts = {}
+    for threshold in (0.0, 0.01):
+        result = run("--json", "export-pointcloud", match, "--calib", calib, "--min-confidence", threshold, "-o",
+                     tmp_path / f"out{threshold}")
+        assert result.exit_code == 0, result.output
+        counts[threshold] = json.loads(result.output)["results"]["points"]
+    assert counts == {0.0: 240 * 320, 0.01: 210 * 320}
+
+
 def _rectified_sample(tmp_path):
     """A small simulated line-scan capture rectified into tmp_path/r: (its folder, the stack's triggers and width)."""
     from ici_cli.io.atomic import OutputFolder

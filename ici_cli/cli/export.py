@@ -96,7 +96,8 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         confidence = read_map(match / "confidence.tif")
         if confidence.shape != disparity.shape:
             raise InputError(f"confidence is {confidence.shape} but disparity is {disparity.shape}", path=match)
-        keep = np.nan_to_num(confidence, nan=0.0) >= min_confidence
+        # a NaN confidence counts as 0 (kept at the default threshold 0): one comparison, no NaN-free copy
+        keep = ~(confidence < min_confidence) if min_confidence <= 0 else confidence >= min_confidence
         results = {}
         with manifest.stage("points"):
             if line_scan:
