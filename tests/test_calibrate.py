@@ -466,6 +466,7 @@ def _transport_views(seed, noise_px=0.05):
     """A line-scan camera's calibration views with known truth: 12 board poses for the intrinsics and a board
     lying on the stage, seen after 0 … 160 triggers of 0.125 mm along t; corners with Gaussian noise."""
     from ici_cli.calibrate.boards import Detection
+    from ici_cli.calibrate.linescan import _rotation
     from ici_cli.cameras import PinholeCamera, project
     from ici_cli.simulate.boards import Checkerboard, board_poses
 
@@ -484,17 +485,11 @@ def _transport_views(seed, noise_px=0.05):
         board_poses(rng, board, count=12, distance_mm=(230.0, 270.0), look_at=np.array([0.0, 0.0, 1.0]),
                     tilt_deg=35.0, spread_mm=15.0))}
     t = np.array([0.0349, 0.9991, 0.0201]) / np.linalg.norm([0.0349, 0.9991, 0.0201])
-    R = cv2_rotation(np.array([0.02, -0.01, 0.015]))
+    R = _rotation(np.array([0.02, -0.01, 0.015]))
     origin = np.array([-32.0, -30.0, 250.0])
     triggers = {f"stage {k}.png": k for k in (0, 40, 80, 120, 160)}
     stage = {n: seen(points @ R.T + origin + k * 0.125 * t) for n, k in triggers.items()}
     return t, views, stage, triggers
-
-
-def cv2_rotation(rvec):
-    import cv2
-
-    return cv2.Rodrigues(rvec.reshape(3, 1))[0]
 
 
 def test_the_transport_uncertainty_is_the_spread_of_its_errors():

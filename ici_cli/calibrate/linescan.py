@@ -57,14 +57,19 @@ def _residuals(params, camera, points, pixels, triggers):
     return np.concatenate(out)
 
 
+def _jacobian(function, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Forward differences of ``function`` at ``x`` (where it is ``r``), a relative step of 1e-7 per parameter."""
+    steps = np.maximum(np.abs(x) * 1e-7, 1e-9)
+    return np.stack([(function(x + np.eye(x.size)[i] * steps[i]) - r) / steps[i] for i in range(x.size)], axis=1)
+
+
 def _levenberg_marquardt(function, x0, *, iterations: int = 100):
     x = np.asarray(x0, np.float64)
     r = function(x)
     cost = r @ r
     damping = 1e-3
     for _ in range(iterations):
-        steps = np.maximum(np.abs(x) * 1e-7, 1e-9)
-        J = np.stack([(function(x + np.eye(x.size)[i] * steps[i]) - r) / steps[i] for i in range(x.size)], axis=1)
+        J = _jacobian(function, x, r)
         A = J.T @ J
         g = J.T @ r
         improved = False
@@ -159,8 +164,6 @@ def transport_uncertainty(intrinsics: CameraCalibration, free_views: dict[str, D
     optimum, their covariance is what this adds."""
     import cv2
 
-    from ici_cli.cameras import PinholeCamera
-
     camera = intrinsics.camera
     distortion = np.zeros(5)
     distortion[: min(5, len(camera.distortion))] = np.asarray(camera.distortion, np.float64)[:5]
@@ -191,8 +194,7 @@ def transport_uncertainty(intrinsics: CameraCalibration, free_views: dict[str, D
         return np.concatenate(out)
 
     r = residuals(x0)
-    steps = np.maximum(np.abs(x0) * 1e-7, 1e-9)
-    J = np.stack([(residuals(x0 + np.eye(x0.size)[i] * steps[i]) - r) / steps[i] for i in range(x0.size)], axis=1)
+    J = _jacobian(residuals, x0, r)
     covariance = np.linalg.pinv(J.T @ J) * float(r @ r) / max(r.size - x0.size, 1)
     b = x0[-3:]
     t = b / np.linalg.norm(b)

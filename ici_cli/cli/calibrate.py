@@ -288,10 +288,10 @@ def calibrate_ici(ctx, intrinsics_glob, positions_path, board, inner_corners, sq
         # point (which sets the direction of t) to the very images the transport is measured from
         intrinsics_views = {f"pose {k}": d for k, d in views.items()} | {f"stage {k}": d for k, d in found.items()}
         single = calibrate_camera(intrinsics_views, reject_factor=reject_factor)
-        transport = calibrate_transport(single.camera, found, {n: positions[n] for n in found},
-                                        board_thickness_mm=board_thickness_mm)
-        uncertainty = transport_uncertainty(single, {f"pose {k}": d for k, d in views.items()}, found,
-                                            {n: positions[n] for n in found}, transport)
+        triggers = {n: positions[n] for n in found}
+        transport = calibrate_transport(single.camera, found, triggers, board_thickness_mm=board_thickness_mm)
+        uncertainty = transport_uncertainty(single, {f"pose {k}": d for k, d in views.items()}, found, triggers,
+                                            transport)
     except CalibrationFailed as exc:
         raise ProcessingError(str(exc)) from exc
     if capture_path is not None:

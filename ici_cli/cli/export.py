@@ -204,15 +204,14 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
 
                     def bounded():
                         for chunk, colour in cloud():
-                            if chunk.shape[0]:  # a pass per coordinate: min(axis=0) of (N, 3) is 9× slower
-                                for axis in range(3):
-                                    low[axis] = min(low[axis], chunk[:, axis].min())
-                                    high[axis] = max(high[axis], chunk[:, axis].max())
+                            if chunk.shape[0]:
+                                np.minimum(low, _bounds(np.fmin, chunk), out=low)
+                                np.maximum(high, _bounds(np.fmax, chunk), out=high)
                             yield chunk, colour
 
                     count = write_binary_ply_chunks(out.path(f"points.{fmt}"), count, bounded(),
                                                     colours=texture is not None)
-                    bounds = [[round(float(v), 3) for v in low], [round(float(v), 3) for v in high]]
+                    bounds = [[float(v) for v in low], [float(v) for v in high]]
                 else:
                     count = write_point_cloud(out.path(f"points.{fmt}"), points, colours, ascii=ascii_,
                                               voxel_mm=voxel_mm, outliers=tuple(outliers) if outliers else None)
