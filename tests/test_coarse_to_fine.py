@@ -129,6 +129,22 @@ def test_noise_on_a_faint_texture_does_not_hold_the_refinement_at_its_start():
     assert abs(np.median((result.disparity - truth)[12:-12, 20:-20])) < 0.006
 
 
+@pytest.mark.parametrize("truth_px", [1.3, 1.375])
+def test_pixels_of_a_faint_texture_are_not_sent_back_to_their_start(truth_px):
+    """The same faint, noisy texture, a fifth of a coarse label (1.3 px) and half a label (1.375) from the
+    coarse grid. Away from depth edges every pixel takes the last Gauss-Newton iterate: when each pixel kept
+    whichever iterate fit best in a σ 1 px window, noise alone made the start look better at 14 % of the pixels
+    (1.3 px), which stayed 0.03–0.05 px off; the refinement's own spread here is ~0.01 px, so almost no pixel
+    may be 0.03 px off."""
+    h, w = 96, 240
+    truth = np.full((h, w), truth_px, np.float32)
+    views = _views(truth, [-4, -3, -2, -1, 0, 1, 2, 3, 4], noise=2.0, gains=[0.2] * 9)
+    params = MatchParameters(min_disparity=0.0, max_disparity=3.0, disparity_step=0.02)
+    result = match_views(views[4], views[:4] + views[5:], [-4, -3, -2, -1, 1, 2, 3, 4], params)
+    error = np.abs(result.disparity - truth)[12:-12, 20:-20]
+    assert np.mean(error > 0.03) < 0.01
+
+
 def test_results_do_not_depend_on_the_number_of_threads(monkeypatch):
     truth = np.repeat(np.linspace(0.5, 2.0, 180, dtype=np.float32)[None, :], 70, 0)
     views = _views(truth, [-2, -1, 0, 1, 2], seed=4)
@@ -364,7 +380,7 @@ def test_all_nine_views_of_a_light_field_row_and_column_beat_the_best_pair_twice
     """HCI antinous: the 9 views of the centre row, and of the centre column, matched coarse to fine with the
     weighted median after the refinement (``--denoise weighted_median --denoise-radius 6``) are at least 2×
     better in BadPix(0.07) than the best of the 8 pairs with the reference (the target of the multi-view
-    search; the HCI benchmark's BadPix(0.07), 15 px border). The defaults reach 1.95× / 1.86×."""
+    search; the HCI benchmark's BadPix(0.07), 15 px border): 2.35× / 2.18×. The defaults reach 2.07× / 1.99×."""
     from conftest import shared_dataset
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_pfm

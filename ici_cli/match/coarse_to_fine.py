@@ -14,8 +14,8 @@ refinement of every pixel around its coarse label.
   side's views' slopes (a template gradient, as in inverse-compositional Lucas–Kanade), not each view's
   own: a noisy slope squared inflates the normal equations' J·J and shortens every step (errors in
   variables), which left each pixel short of its match, biased towards its whole-pixel start. The views
-  are sampled by cubic B-spline interpolation, and each pixel keeps the iterate (the start included) that
-  fits best right at the pixel, since the window straddles depth edges.
+  are sampled by cubic B-spline interpolation, and each pixel next to a depth edge of the start keeps the
+  iterate (the start included) that fits best right at the pixel, since the window straddles the edge there.
 
 Disparities are in px of the unit baseline: view k sees the reference pixel x at x − d·b_k (same row).
 """
@@ -33,8 +33,14 @@ from ici_cli.threads import worker_threads
 
 #: local contrast floor of the normalised images, grey levels: below it noise is not amplified
 CONTRAST_FLOOR = 2.0
-#: σ (px) of the window in which each iterate's fit is judged (the best iterate of every pixel is kept)
+#: σ (px) of the window in which each iterate's fit is judged (the best iterate is kept next to depth edges)
 FIT_SIGMA = 1.0
+#: the best iterate is kept within this many refinement windows' σ of a depth edge of the start; elsewhere the
+#: last Gauss-Newton iterate. Judged everywhere, the choice between iterates whose fits differ by noise alone
+#: sent low-contrast pixels back to the coarse start: HCI antinous BadPix(0.07) 6.33 / 6.26 % (row / column)
+#: with the choice everywhere, 5.98 / 5.87 % within 1σ of the edges, 6.09 / 5.99 % within 3σ, the pixels at
+#: the edges as before (2.82 / 2.87 % against 2.81 / 2.87 %)
+SELECT_BAND = 1.0
 #: a pair's refinement stays within this many labels of the discrete result
 PAIR_CHANGE = 0.5
 #: rows or columns (along the strips) per tile of the weighted median after the refinement, at most the
@@ -93,13 +99,7 @@ def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], basel
     h, w = start.shape
     d = np.asarray(start, np.float32)
     widest = max(abs(b) for b in baselines)
-    jump = np.zeros((h, w), bool)
-    across = np.abs(np.diff(d, axis=1)) > 1.0 / widest
-    along = np.abs(np.diff(d, axis=0)) > 1.0 / widest
-    jump[:, :-1] |= across
-    jump[:, 1:] |= across
-    jump[:-1, :] |= along
-    jump[1:, :] |= along
+    jump = depth_edges(d, baselines)
     if not jump.any():
         return normalised(reference, sigma), [normalised(o, sigma) for o in others]
     radius = int(np.ceil(3 * sigma))
@@ -137,6 +137,21 @@ def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], basel
 #: columns of context on each side of a run normalised over EDGE_NORMALISE_SIGMA: both of its blurs' support
 #: (OpenCV's float Gaussian kernel has a radius of 4σ), so the run's values are those of the whole image
 NARROW_MARGIN = 2 * int(np.ceil(4 * EDGE_NORMALISE_SIGMA)) + 2
+
+
+def depth_edges(disparity: np.ndarray, baselines: list[float]) -> np.ndarray:
+    """Pixels (H, W) bool on either side of a jump of ``disparity`` between neighbours (along either axis) by
+    more than one px of the widest view's shift: the depth edges of a coarse start."""
+    d = np.asarray(disparity, np.float32)
+    limit = 1.0 / max(abs(b) for b in baselines)
+    jump = np.zeros(d.shape, bool)
+    across = np.abs(np.diff(d, axis=1)) > limit
+    along = np.abs(np.diff(d, axis=0)) > limit
+    jump[:, :-1] |= across
+    jump[:, 1:] |= across
+    jump[:-1, :] |= along
+    jump[1:, :] |= along
+    return jump
 
 
 def _runs(mask: np.ndarray, gap: int) -> list[tuple[int, int]]:
@@ -271,7 +286,13 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     The image is refined in tiles of columns with a margin that holds the largest shift and the windows'
     support, each tile in one thread: the result is the same for any number of threads and tile order.
     """
+    import cv2
+
     h, w = disparity.shape
+    # where each pixel chooses between the iterates: near the start's depth edges (SELECT_BAND)
+    radius = int(np.ceil(SELECT_BAND * window_sigma))
+    select = cv2.dilate(depth_edges(disparity, baselines).astype(np.uint8),
+                        np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
     # normalised once over the whole image (each tile then sees the same values as without tiles)
     reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma)
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
@@ -290,7 +311,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         a, b = max(0, x0 - margin), min(w, x1 + margin)
         d = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
                             sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
-                            window_sigma=window_sigma, max_change=max_change)
+                            window_sigma=window_sigma, max_change=max_change, select=select[:, a:b])
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
 
     with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
@@ -299,9 +320,10 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
-                 iterations, window_sigma, max_change):
+                 iterations, window_sigma, max_change, select):
     """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide
-    (``reference`` and ``others`` already normalised)."""
+    (``reference`` and ``others`` already normalised); ``select`` (H, W) bool: the pixels that keep their best
+    fitting iterate (elsewhere the last one)."""
     import cv2
 
     h, w = disparity.shape
@@ -328,15 +350,24 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     reference_slope = _spline_slope(ref)
     rows = max(1, BLOCK_PIXELS // max(w, 1))
     blocks = [slice(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
+    # the last pass only judges the fits of the pixels that choose, so it samples only the blocks of rows that
+    # hold one of them or lie within the fit window's support (4σ in OpenCV) of one
+    reach_rows = int(np.ceil(4 * FIT_SIGMA)) + 1
+    chosen_rows = cv2.dilate(select.any(axis=1).astype(np.uint8)[:, None],
+                             np.ones((2 * reach_rows + 1, 1), np.uint8))[:, 0].astype(bool)
+    judged = [bool(chosen_rows[block].any()) for block in blocks]
+    judge = any(judged)
     # the views that see their every sample count the same at every pixel: their Σ b² and count start the sums
     constant = [(np.float32(sum(baselines[k] ** 2 for k in side if whole[k])),
                  np.float32(sum(1 for k in side if whole[k]))) for side in sides]
-    for iteration in range(iterations + 1):
+    for iteration in range(iterations + 1 if judge else iterations):
         last = iteration == iterations  # the last pass only judges the fit: no derivatives
         # per side: Σ b²·seen, Σ b·r, Σ r², views seen, Σ slopes (the views' slopes at their samples)
         totals = [[np.full((h, w), b2_sum, np.float32), np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
                    np.full((h, w), seen, np.float32), np.zeros((h, w), np.float32)] for b2_sum, seen in constant]
-        for block in blocks:
+        for block, needed in zip(blocks, judged):
+            if last and not needed:
+                continue
             for k, b in enumerate(baselines):
                 x = local - d[block] * np.float32(b)  # the view's column, in this tile
                 value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
@@ -368,14 +399,15 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         # how well the disparity fits right at each pixel (a window of σ 1 px; the better side where one
         # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
         # next to them towards the other surface, where the start (the regularised coarse match) fits better
-        fits = [blur(rr, FIT_SIGMA) / np.maximum(blur(n, FIT_SIGMA), 1e-3) for _, _, rr, n, _ in totals]
-        fit = np.minimum.reduce(fits) if len(fits) > 1 else fits[0]
-        if best_fit is None:
-            best_fit = fit
-        else:
-            better = fit < best_fit
-            best[better] = d[better]
-            best_fit = np.where(better, fit, best_fit)
+        if judge:
+            fits = [blur(rr, FIT_SIGMA) / np.maximum(blur(n, FIT_SIGMA), 1e-3) for _, _, rr, n, _ in totals]
+            fit = np.minimum.reduce(fits) if len(fits) > 1 else fits[0]
+            if best_fit is None:
+                best_fit = fit
+            else:
+                better = fit < best_fit
+                best[better] = d[better]
+                best_fit = np.where(better, fit, best_fit)
         if last:
             break
         sums = [(blur(jj), blur(jr), blur(rr) / np.maximum(blur(n), 1e-3)) for jj, jr, rr, n, _ in totals]
@@ -390,7 +422,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         step = -jr / (jj + 1e-3 * widest * widest)
         d += np.clip(step, -0.5 / widest, 0.5 / widest)
         np.clip(d, low, high, out=d)
-    return best
+    return np.where(select, best, d) if judge else d
 
 
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
