@@ -2,7 +2,7 @@
 with the serial executor, a process pool of 2 workers and a local Dask cluster of 2 workers; captures per
 minute and the speed-up over serial, in the same run. Also checks that the three give identical outputs.
 
-Run: .venv/bin/python benchmarks/bench_run.py [--captures 20]
+Run: .venv/bin/python benchmarks/bench_run.py [--captures 20] [--repeats 4] [--width 160]
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -39,10 +41,12 @@ def main() -> None:
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--captures", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=4, help="runs of each parallel executor, taken in turn")
+    parser.add_argument("--width", type=int, default=160, help="px across the belt of each simulated capture")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        sample = simulate("ici", width=160, rows=9, intrinsics_boards=0, transport_positions=())
+        sample = simulate("ici", width=args.width, rows=9, intrinsics_boards=0, transport_positions=())
         with OutputFolder(root / "sample") as out:
             write_sample(out, sample)
         for i in range(args.captures):
@@ -55,8 +59,9 @@ def main() -> None:
         rows, results = [], {}
         import os
 
-        for executor in ("serial", "serial-1", "process", "dask"):
+        def run(executor: str) -> tuple[float, list[str]]:
             ws = root / f"ws_{executor}"
+            shutil.rmtree(ws, ignore_errors=True)
             # serial-1: the serial executor with the matcher's cost threads pinned to one, the unit that the
             # executors scale (plain serial already runs the costs in two threads)
             env = {**os.environ, **({"ICI_THREADS": "1", "OMP_NUM_THREADS": "1"} if executor == "serial-1" else {})}
@@ -67,22 +72,38 @@ def main() -> None:
             seconds = time.perf_counter() - start
             if done.returncode != 0:
                 raise RuntimeError(done.stderr)
-            digests = [hashlib.sha256((ws / f"cap{i:02d}" / "match" / "disparity.tif").read_bytes()).hexdigest()
-                       for i in range(args.captures)]
-            results[executor] = (seconds, digests)
-        serial, single = results["serial"][0], results["serial-1"][0]
-        for executor, (seconds, digests) in results.items():
+            return seconds, [hashlib.sha256((ws / f"cap{i:02d}" / "match" / "disparity.tif").read_bytes()).hexdigest()
+                             for i in range(args.captures)]
+
+        for executor in ("serial", "serial-1"):
+            seconds, digests = run(executor)
+            results[executor] = ([seconds], digests)
+        # the two parallel executors in turn, both orders: this machine's speed moves by ±20 % between runs,
+        # more than the difference asked about
+        for k in range(args.repeats):
+            for executor in (("process", "dask") if k % 2 == 0 else ("dask", "process")):
+                seconds, digests = run(executor)
+                times, first = results.setdefault(executor, ([], digests))
+                times.append(seconds)
+                if digests != first:
+                    results[executor] = (times, None)
+        median = {name: float(np.median(times)) for name, (times, _) in results.items()}
+        serial, single = median["serial"], median["serial-1"]
+        for executor, (times, digests) in results.items():
             label = "serial, one cost thread" if executor == "serial-1" else executor
-            rows.append([label, 1 if executor.startswith("serial") else 2, f"{seconds:.1f}",
+            seconds = median[executor]
+            spread = f"{seconds:.1f}" if len(times) == 1 else f"{seconds:.1f} ({min(times):.1f}–{max(times):.1f})"
+            rows.append([label, 1 if executor.startswith("serial") else 2, spread,
                          f"{60 * args.captures / seconds:.1f}", f"{serial / seconds:.2f}", f"{single / seconds:.2f}",
                          "yes" if digests == results["serial"][1] else "NO"])
-    print(f"ici run over {args.captures} simulated captures (9 views × 160 px × {pages[1] if pages else '?'} triggers, "
-          "rectify → match 37 labels → export-pointcloud), whole command wall clock including start-up\n")
+    print(f"ici run over {args.captures} simulated captures (9 views × {args.width} px × {pages[1] if pages else '?'} triggers, "
+          "rectify → match 37 labels → export-pointcloud), whole command wall clock including start-up; "
+          f"the process pool and Dask {args.repeats} times each in turn, median (range)\n")
     print(table(["executor", "workers", "seconds", "captures / min", "speed-up vs serial",
                  "vs serial with one cost thread", "outputs identical"], rows))
-    print(f"\n- process pool, 2 workers on 2 cores: {serial / results['process'][0]:.2f}× serial, "
-          f"{single / results['process'][0]:.2f}× serial with one cost thread (goal ≥ 1.6×)")
-    print(f"- local Dask cluster, 2 single-thread workers: {results['process'][0] / results['dask'][0]:.2f}× the process "
+    print(f"\n- process pool, 2 workers on 2 cores: {serial / median['process']:.2f}× serial, "
+          f"{single / median['process']:.2f}× serial with one cost thread (goal ≥ 1.6×)")
+    print(f"- local Dask cluster, 2 single-thread workers: {median['process'] / median['dask']:.2f}× the process "
           "pool's throughput (goal ≥ 0.9×; the cluster's start-up included)")
 
 

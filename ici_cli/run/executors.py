@@ -78,7 +78,15 @@ def _dask_client(workers: int, scheduler: str | None):
     # profiler (a thread that takes the GIL every 10 ms) is off too: nobody reads it here.
     # (LocalCluster's env= did not reach the workers' environment here: the nanny's pre-spawn environment does)
     pinned = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in (*THREAD_VARIABLES, "ICI_THREADS")}
-    with dask.config.set({**pinned, "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # the cluster's own housekeeping runs on the two cores the captures need, and the scheduler and nannies run
+    # in this process: the event loops' health check every 20 ms, the dashboard's system monitor every 0.5 s,
+    # the memory monitors every 0.1 s and work stealing every 0.1 s. At 1–10 s each (nobody watches a
+    # dashboard here; a capture's memory grows over seconds, not milliseconds) this process used 0.55–0.6 s of
+    # CPU instead of 0.7–1.0 s over 20 captures, and the run took 5.5–6.7 s instead of 6.0–7.2 s (process pool:
+    # 5.0–6.2 s) in runs taken in turn
+    quiet = {"distributed.admin.tick.interval": "1s", "distributed.admin.system-monitor.interval": "10s",
+             "distributed.worker.memory.monitor-interval": "1s", "distributed.scheduler.work-stealing-interval": "1s"}
+    with dask.config.set({**pinned, **quiet, "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           "distributed.worker.profile.enabled": False}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=50)

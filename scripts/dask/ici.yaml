@@ -8,3 +8,10 @@ distributed:
   worker:
     profile:
       enabled: false   # the sampling profiler takes the GIL every 10 ms; nobody reads it here
+    memory:
+      monitor-interval: 1s   # 100 ms by default; a capture's memory grows over seconds
+  admin:
+    tick:
+      interval: 1s     # the event loop's health check, 20 ms by default
+    system-monitor:
+      interval: 10s    # feeds the dashboard only
