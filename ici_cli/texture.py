@@ -4,6 +4,8 @@ texture images: all-in-focus, gloss / shadow suppression")."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -60,13 +62,51 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
 def median_of_views(samples: np.ndarray) -> np.ndarray:
     """The median over axis 0 of float32 samples, NaN ignored (at least one finite per pixel), as np.nanmedian
     gives it: sorted with NaN as +inf, the mean of the middle two of each pixel's k finite values. 2.5× faster
-    than np.nanmedian, which takes masked arrays for any NaN (60 % of a 20 000-trigger texture's 5.6 s)."""
+    than np.nanmedian, which takes masked arrays for any NaN (60 % of a 20 000-trigger texture's 5.6 s).
+
+    Up to NETWORK_VIEWS views the values are sorted by a sorting network (element-wise minima and maxima of
+    whole images, the same order as a sort): 9 views 1.6× faster than NumPy's sort along the views, which sorts
+    each pixel's few values apart; beyond, the network's comparators outgrow the sort."""
     ordered = np.where(np.isnan(samples), np.float32(np.inf), samples)
-    ordered.sort(axis=0)
+    if len(ordered) <= NETWORK_VIEWS:
+        low_of_pair = np.empty_like(ordered[0])
+        for a, b in sorting_network(len(ordered)):
+            np.minimum(ordered[a], ordered[b], out=low_of_pair)
+            np.maximum(ordered[a], ordered[b], out=ordered[b])
+            ordered[a] = low_of_pair
+    else:
+        ordered.sort(axis=0)
     k = np.count_nonzero(np.isfinite(ordered), axis=0)
     low = np.take_along_axis(ordered, ((k - 1) // 2)[None], 0)[0]
     high = np.take_along_axis(ordered, (k // 2)[None], 0)[0]
     return (low + high) * np.float32(0.5)
+
+
+#: up to this many views :func:`median_of_views` sorts by a network (16 views: 63 comparators, as fast as a sort)
+NETWORK_VIEWS = 16
+
+
+@functools.lru_cache(maxsize=None)
+def sorting_network(n: int) -> tuple[tuple[int, int], ...]:
+    """Comparators (i, j), i < j, that sort n values when each puts the smaller of positions i and j at i:
+    Batcher's odd-even merge sort for the next power of two, without the comparators that reach past n (those
+    positions would hold +inf, which no comparator moves)."""
+    size = 1
+    while size < n:
+        size *= 2
+    pairs = []
+    merged = 1  # the length of the sorted runs being merged
+    while merged < size:
+        gap = merged
+        while gap >= 1:
+            for start in range(gap % merged, size - gap, 2 * gap):
+                for i in range(min(gap, size - start - gap)):
+                    # only within one pair of runs being merged
+                    if (start + i) // (2 * merged) == (start + i + gap) // (2 * merged):
+                        pairs.append((start + i, start + i + gap))
+            gap //= 2
+        merged *= 2
+    return tuple((i, j) for i, j in pairs if j < n)
 
 
 #: output pixels per block of :func:`all_in_focus`

@@ -71,14 +71,29 @@ def test_the_texture_in_blocks_of_rows_is_the_one_in_one_piece(monkeypatch, vert
     assert np.array_equal(whole, blocks)
 
 
-def test_the_median_of_views_is_numpys_nanmedian():
-    """The texture's median (a sort with NaN last) against np.nanmedian, the definition: every count of finite
-    views from 1 to 9, ties and negative values included."""
+@pytest.mark.parametrize("views", [1, 2, 3, 5, 8, 9, 11, 16, 17, 24])
+def test_the_median_of_views_is_numpys_nanmedian(views):
+    """The texture's median (a sorting network, or a sort beyond 16 views, with NaN last) against np.nanmedian,
+    the definition: every count of finite views, ties and negative values included."""
     from ici_cli.texture import median_of_views
 
     rng = np.random.default_rng(3)
-    samples = rng.integers(-3, 4, (9, 50, 40)).astype(np.float32) * np.float32(0.75)
+    samples = rng.integers(-3, 4, (views, 50, 40)).astype(np.float32) * np.float32(0.75)
     samples[rng.random(samples.shape) < 0.5] = np.nan
-    samples[0, 0, :9] = np.nan
-    samples[4] = rng.uniform(0, 255, (50, 40))  # the reference view is always sampled
+    samples[:, 0, :views] = np.nan
+    reference = views // 2
+    samples[reference] = rng.uniform(0, 255, (50, 40))  # the reference view is always sampled
     assert np.array_equal(median_of_views(samples), np.nanmedian(samples, axis=0))
+
+
+@pytest.mark.parametrize("n", range(1, 17))
+def test_the_sorting_network_sorts_every_input(n):
+    """By the 0-1 principle (Knuth, TAOCP vol. 3, 5.3.4): a comparator network sorts every input if it sorts
+    every input of zeros and ones; here all 2^n of them."""
+    from ici_cli.texture import sorting_network
+
+    values = (np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1  # row r: the bits of r
+    for i, j in sorting_network(n):
+        low, high = np.minimum(values[:, i], values[:, j]), np.maximum(values[:, i], values[:, j])
+        values[:, i], values[:, j] = low, high
+    assert np.all(np.diff(values, axis=1) >= 0)
