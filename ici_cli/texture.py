@@ -31,30 +31,40 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
         raise ValueError(f"disparity is {disparity.shape} but the views are {(height, width)}")
     if len(baselines) != views:
         raise ValueError(f"{len(baselines)} baselines for {views} views")
+    import cv2
+
     limit = height if vertical else width
     out = np.empty((height, width), np.float32)
     # blocks of output rows (their samples may lie in any row of a view): a block's samples and median stay a few
     # MB, where the whole of a 20 000-trigger capture took 2.5 GB and 28 s; the values are those of one piece
     step = max(1, CHUNK_PIXELS // max(width, 1))
-    across = np.arange(width)[None, :]
+    widest = max(abs(float(b)) for b in baselines)
+    rows_all = np.arange(height, dtype=np.float64)[:, None]
+    columns = np.arange(width, dtype=np.float64)[None, :]
     for r0 in range(0, height, step):
         r1 = min(height, r0 + step)
         d = np.where(np.isfinite(disparity[r0:r1]), disparity[r0:r1], 0.0).astype(np.float64)
-        rows = np.arange(r0, r1, dtype=np.float64)[:, None]
+        # the band of view rows this block's samples reach (its own rows for displacements along columns)
+        reach = int(np.ceil(float(np.max(np.abs(d), initial=0.0)) * widest)) + 1 if vertical else 0
+        a, z = max(0, r0 - reach), min(height, r1 + reach)
         samples = np.empty((views, r1 - r0, width), np.float32)
         for i, b in enumerate(baselines):
             if i == reference:
                 samples[i] = stack[reference, r0:r1]
                 continue
-            along = (rows if vertical else across.astype(np.float64)) - d * b
-            inside = (along >= 0) & (along <= limit - 1)
-            a0 = np.clip(np.floor(along).astype(np.int64), 0, limit - 2)
-            w = (along - a0).astype(np.float32)
-            # one flat index per sample and its neighbour along the displacement (a row or a column further)
-            flat, next_one = stack[i].reshape(-1), (width if vertical else 1)
-            index = a0 * width + across if vertical else np.arange(r0, r1)[:, None] * width + a0
-            value = flat[index].astype(np.float32) * (1 - w) + flat[index + next_one].astype(np.float32) * w
-            samples[i] = np.where(inside, value, np.nan)
+            # each sample's place in the whole view, in float32 (what OpenCV's bilinear remap takes), then in
+            # the band: a float32 less a whole number of rows is exact, so a sample's value does not depend
+            # on the block it falls in
+            along = ((rows_all[r0:r1] if vertical else columns) - d * b).astype(np.float32)
+            outside = (along < 0) | (along > limit - 1)  # the view does not see that pixel
+            if vertical:
+                map_x, map_y = np.broadcast_to(columns.astype(np.float32), along.shape), along - np.float32(a)
+            else:
+                map_x, map_y = along, np.broadcast_to((rows_all[r0:r1] - a).astype(np.float32), along.shape)
+            value = cv2.remap(stack[i, a:z].astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REPLICATE)
+            value[outside] = np.nan
+            samples[i] = value
         out[r0:r1] = median_of_views(samples)
     return out
 
