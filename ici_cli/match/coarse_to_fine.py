@@ -83,9 +83,11 @@ def uses_coarse_to_fine(params: MatchParameters, baselines: list[float]) -> bool
 
 
 def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                          start: np.ndarray, sigma: float) -> tuple[np.ndarray, list[np.ndarray]]:
+                          start: np.ndarray, sigma: float, *,
+                          edges: np.ndarray | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """The images :func:`normalised` over σ ``sigma`` px, and over EDGE_NORMALISE_SIGMA within 3σ of a depth
-    edge of the ``start`` disparity (H, W), blended smoothly.
+    edge of the ``start`` disparity (H, W), blended smoothly. ``edges``: :func:`depth_edges` of ``start`` where
+    the caller has them already.
 
     Next to a depth edge the normalisation window of each view holds a different mix of the two surfaces (the
     near one shifts further), so the normalised views disagree there even at the right disparity, and the
@@ -99,7 +101,7 @@ def edge_aware_normalised(reference: np.ndarray, others: list[np.ndarray], basel
     h, w = start.shape
     d = np.asarray(start, np.float32)
     widest = max(abs(b) for b in baselines)
-    jump = depth_edges(d, baselines)
+    jump = depth_edges(d, baselines) if edges is None else edges
     if not jump.any():
         return normalised(reference, sigma), [normalised(o, sigma) for o in others]
     radius = int(np.ceil(3 * sigma))
@@ -290,11 +292,11 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
     h, w = disparity.shape
     # where each pixel chooses between the iterates: near the start's depth edges (SELECT_BAND)
+    edges = depth_edges(disparity, baselines)
     radius = int(np.ceil(SELECT_BAND * window_sigma))
-    select = cv2.dilate(depth_edges(disparity, baselines).astype(np.uint8),
-                        np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
+    select = cv2.dilate(edges.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
     # normalised once over the whole image (each tile then sees the same values as without tiles)
-    reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma)
+    reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma, edges=edges)
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
     if occlusion != "sides" or not (sides[0] and sides[1]):
         sides = [list(range(len(baselines)))]
