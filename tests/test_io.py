@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -245,3 +248,51 @@ def test_a_preview_spans_the_maps_1st_to_99th_percentile_also_for_long_and_spars
     sparse[1234, 567], sparse[2001, 1] = 5.0, 7.0  # odd flat indices: between the samples of every 2nd value
     grey = colorize(sparse, colormap="gray")[..., 0]
     assert grey[1234, 567] < 10 and grey[2001, 1] > 245 and not grey[0, 0]
+
+
+def test_a_tiff_whose_page_directories_loop_is_refused_not_read_for_ever():
+    """tests/data/tiff_directory_loop.tif is a 3-page capture with five bytes changed, found by the fuzz test of
+    tests/reliability: a page directory's next offset points into the header, and the chain from there comes back
+    to it. tifffile (2026.3) walks such a chain for ever while it gathers the series; a CI run once hung 21 min on
+    it. Read in a child process so that a regression fails here instead of hanging the suite."""
+    path = Path(__file__).parent / "data" / "tiff_directory_loop.tif"
+    probe = ("import sys\nfrom ici_cli.errors import InputError\nfrom ici_cli.io.images import read_tiff, "
+             "read_stack_shape\nfor reader in (read_tiff, read_stack_shape):\n    try:\n        reader(sys.argv[1])\n"
+             "    except InputError as error:\n        print(error)\n")
+    result = subprocess.run([sys.executable, "-c", probe, str(path)], capture_output=True, text=True, timeout=120,
+                            cwd=Path(__file__).parent.parent)
+    lines = result.stdout.strip().splitlines()
+    assert result.returncode == 0 and len(lines) == 2, result.stderr
+    for line in lines:
+        assert line.startswith(str(path)) and "loops back" in line, line
+
+
+def test_a_tiff_with_fewer_strips_than_its_height_needs_is_refused_not_zero_filled(tmp_path):
+    """A corrupt image height (20 → 4000 rows, one row per strip) declares 4000 strips where the file holds one.
+    tifffile reads the one strip and fills the other 3999 with zeros, a silently wrong image, and with a height in
+    the millions it spends minutes scheduling the strips one by one; the reader refuses it in one line."""
+    import struct
+
+    import tifffile
+
+    from ici_cli.errors import InputError
+    from ici_cli.io.images import read_tiff
+
+    path = tmp_path / "small.tif"
+    tifffile.imwrite(path, np.full((20, 16), 7, np.uint8), rowsperstrip=20)  # uncompressed, one strip
+    data = bytearray(path.read_bytes())
+    with tifffile.TiffFile(path) as tif:
+        tags = tif.pages[0].tags
+        patches = {tags["ImageLength"].valueoffset: 4000, tags["RowsPerStrip"].valueoffset: 1}
+        formats = {tags["ImageLength"].valueoffset: tags["ImageLength"].dtype,
+                   tags["RowsPerStrip"].valueoffset: tags["RowsPerStrip"].dtype}
+    for offset, value in patches.items():
+        fmt = "<H" if formats[offset] == 3 else "<I"
+        data[offset:offset + struct.calcsize(fmt)] = struct.pack(fmt, value)
+    corrupt = tmp_path / "corrupt.tif"
+    corrupt.write_bytes(bytes(data))
+    with tifffile.TiffFile(corrupt) as tif:  # what tifffile alone makes of it: the shape it declares, zero-filled
+        assert tif.pages[0].shape == (4000, 16)
+    with pytest.raises(InputError, match="declares 4000 strips of pixels but holds 1") as info:
+        read_tiff(corrupt)
+    assert str(info.value).startswith(str(corrupt)) and "\n" not in str(info.value)

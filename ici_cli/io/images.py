@@ -6,8 +6,10 @@ Arrays are returned as they are stored: ``uint8``, ``uint16`` or ``float32``, sh
 
 from __future__ import annotations
 
+import contextlib
 import glob as globlib
 import logging
+import math
 import re
 from pathlib import Path
 
@@ -80,16 +82,92 @@ def _normalise_dtype(array: np.ndarray, path: Path) -> np.ndarray:
 MAX_EXPANSION = 2048
 
 
-def _check_declared_size(tif, path: Path) -> None:
-    """Refuse a TIFF whose header declares more pixels than its bytes can hold (a corrupt width or height would
-    otherwise have us allocate, and the kernel kill us for, gigabytes)."""
+def _check_ifd_chain(path: Path, size: int) -> None:
+    """Walk the chain of image file directories (one per page) and refuse one that loops back on itself.
+
+    tifffile finds a loop only at its 100th page, and while it gathers a series it can walk a loop onto a
+    directory that points at itself for ever (a 1-byte change in an 850-byte file is enough). Each directory
+    holds at least its tag count and its next offset, so a chain longer than the file's size allows is corrupt
+    as well; the walk reads a few bytes per page."""
+    import struct
+
+    with open(path, "rb") as fh:
+        header = fh.read(16)
+        order = {b"II": "<", b"MM": ">"}.get(header[:2])
+        if order is None or len(header) < 8:
+            return  # not a TIFF header: tifffile's own error says so
+        version = struct.unpack_from(order + "H", header, 2)[0]
+        if version == 42:
+            count_format, tag_size, offset_format, first = "H", 12, "I", 4
+        elif version == 43 and len(header) >= 16:  # BigTIFF
+            count_format, tag_size, offset_format, first = "Q", 20, "Q", 8
+        else:
+            return
+        count_bytes = struct.calcsize(count_format)
+        offset_bytes = struct.calcsize(offset_format)
+        offset = struct.unpack_from(order + offset_format, header, first)[0]
+        seen: set[int] = set()
+        while offset:
+            if offset in seen:
+                raise InputError(f"not a readable TIFF (its chain of page directories loops back to byte {offset} "
+                                 f"after {len(seen)} pages: corrupt)", path=path)
+            if offset >= size or len(seen) > size // (count_bytes + offset_bytes):
+                return  # past the end: tifffile reads the pages it can and the checks below judge them
+            seen.add(offset)
+            fh.seek(offset)
+            head = fh.read(count_bytes)
+            if len(head) < count_bytes:
+                return
+            tags = struct.unpack(order + count_format, head)[0]
+            if tags > 4096:
+                return  # tifffile ends the chain here too
+            # the next offset as tifffile reads it: the last bytes of the tags and offset read in one go, a
+            # directory cut short by the end of the file included
+            following = fh.read(tags * tag_size + offset_bytes)
+            if len(following) < offset_bytes:
+                return
+            offset = struct.unpack(order + offset_format, following[-offset_bytes:])[0]
+
+
+def _checked_series(tif, path: Path):
+    """The TIFF's first series, once its header is shown to declare no more than its bytes can hold.
+
+    Three ways a corrupt header costs more than an error: a page directory that points back at itself has
+    tifffile walk pages for ever; a corrupt width or height would have us allocate (and the kernel kill us for)
+    gigabytes; and a corrupt height or rows-per-strip declares millions of strips the file does not hold, which
+    tifffile schedules one by one (minutes) and then fills with zeros, a silently wrong image. The strips'
+    offsets are stored in the file, so a page holding fewer than it declares is corrupt; checking that before
+    any strip is decoded bounds the work by the file's size."""
+    size = path.stat().st_size
+    _check_ifd_chain(path, size)
     series = tif.series[0]
     declared = float(np.prod(series.shape, dtype=np.float64)) * np.dtype(series.dtype).itemsize
-    size = path.stat().st_size
     if declared > max(MAX_EXPANSION * size, 64 << 20):
         shape = "×".join(str(n) for n in series.shape)
         raise InputError(f"not a readable TIFF (its header declares {shape} {series.dtype} pixels, "
                          f"{declared / 2**30:.1f} GiB, more than its {size} bytes can hold: corrupt)", path=path)
+    for index, page in enumerate(series.pages):
+        if page is None:
+            continue
+        declared_strips = math.prod(page.chunked)
+        held = min(len(page.dataoffsets), len(page.databytecounts))
+        if held < declared_strips:
+            kind = "tiles" if page.is_tiled else "strips"
+            raise InputError(f"not a readable TIFF (page {index + 1} declares {declared_strips} {kind} of pixels "
+                             f"but holds {held}: corrupt or truncated)", path=path)
+    return series
+
+
+@contextlib.contextmanager
+def _quiet_tifffile():
+    """Silence tifffile's log of what it could not read: the one-line error that follows says it."""
+    quiet = logging.getLogger("tifffile")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        quiet.setLevel(level)
 
 
 def read_tiff(path: Path | str) -> np.ndarray:
@@ -98,20 +176,15 @@ def read_tiff(path: Path | str) -> np.ndarray:
 
     path = Path(path)
     _check_readable(path)
-    quiet = logging.getLogger("tifffile")
-    level = quiet.level
-    quiet.setLevel(logging.CRITICAL)  # it logs what it could not read; the one-line error below says it
     try:
-        with tifffile.TiffFile(path) as tif:
+        with _quiet_tifffile(), tifffile.TiffFile(path) as tif:
+            _checked_series(tif, path)
             declared = tif.shaped_metadata[0].get("shape") if tif.shaped_metadata else None
-            _check_declared_size(tif, path)
             array = tif.asarray(maxworkers=worker_threads())  # strips decoded in parallel
     except InputError:
         raise
     except Exception as exc:  # tifffile raises many types for corrupt files
         raise InputError(f"not a readable TIFF ({type(exc).__name__}: {exc})", path=path) from exc
-    finally:
-        quiet.setLevel(level)
     if declared is not None and tuple(declared) != array.shape:
         # a truncated file still yields its first pages
         raise InputError(f"not a readable TIFF (truncated or corrupt: it declares shape {tuple(declared)}, "
@@ -181,8 +254,10 @@ def read_stack_shape(spec: str | Path) -> tuple[int, ...]:
     if len(files) == 1 and files[0].suffix.lower() in TIFF_SUFFIXES:
         _check_readable(files[0])
         try:
-            with tifffile.TiffFile(files[0]) as tif:
-                shape = tuple(tif.series[0].shape)
+            with _quiet_tifffile(), tifffile.TiffFile(files[0]) as tif:
+                shape = tuple(_checked_series(tif, files[0]).shape)
+        except InputError:
+            raise
         except Exception as exc:  # tifffile raises many types for corrupt files
             raise InputError(f"not a readable TIFF ({type(exc).__name__}: {exc})", path=files[0]) from exc
         single_page = len(shape) == 2 or (len(shape) == 3 and shape[-1] == 3)  # (H, W) grey or (H, W, 3) colour
