@@ -4,10 +4,11 @@ have a match."""
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import subprocess
 import sys
-
-import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,3 +180,69 @@ def test_codes_computed_in_strips_are_those_of_the_whole_image(transpose):
             assert np.array_equal(whole.validity & BIT["low_texture"], strips.validity & BIT["low_texture"])
         filled = (strips.validity & BIT["filled"]) != 0
         assert np.array_equal(filled, ~strips.valid & np.isfinite(strips.disparity))
+
+
+@pytest.mark.parametrize("shared_memory", [True, False])
+def test_a_masked_pair_matched_in_strips_by_two_processes_equals_one_process(monkeypatch, shared_memory):
+    """Strip workers read the images and masks from shared memory and write the maps there (or, where /dev/shm
+    cannot hold them, send them through the pool's pipes): the maps and codes of a masked pair equal one
+    process's bit for bit, and no shared block is left behind."""
+    from ici_cli.match import shared
+
+    if not shared_memory:
+        monkeypatch.setattr(shared, "available", lambda: False)
+    left, right = _shifted_teddy()
+    mask = np.ones(left.shape, bool)
+    mask[100:140, 150:230] = False
+    band = np.ones(right.shape, bool)
+    band[:, 200:240] = False
+    params = MatchParameters(max_disparity=31, strip_length=120, strip_overlap=24)
+    one = match_pair(left, right, dataclasses.replace(params, workers=1), masks=Masks(mask, band))
+    two = match_pair(left, right, dataclasses.replace(params, workers=2), masks=Masks(mask, band))
+    assert one.strips == two.strips >= 3
+    for name in ("disparity", "valid", "score", "confidence", "validity"):
+        assert np.array_equal(getattr(one, name), getattr(two, name), equal_nan=True), name
+    assert not list(shared.SHARED_FOLDER.glob(f"{shared.PREFIX}{os.getpid()}-*"))
+
+
+def test_shared_memory_that_cannot_hold_the_strips_falls_back_to_the_pipes(monkeypatch):
+    """/dev/shm full (a default Docker container has 64 MiB): reserving the block fails with ENOSPC instead of
+    killing the process with SIGBUS at first touch, and the strips go through the pipes with the same maps."""
+    import errno
+
+    from ici_cli.match import shared
+
+    left, right = _shifted_teddy()
+    params = MatchParameters(max_disparity=31, strip_length=120, strip_overlap=24)
+    expected = match_pair(left, right, dataclasses.replace(params, workers=1))
+
+    def full(fd, offset, length):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "posix_fallocate", full)
+    result = match_pair(left, right, dataclasses.replace(params, workers=2))
+    assert np.array_equal(expected.disparity, result.disparity, equal_nan=True)
+    assert not list(shared.SHARED_FOLDER.glob(f"{shared.PREFIX}{os.getpid()}-*"))
+
+
+def test_the_shared_blocks_of_a_process_that_is_gone_are_removed():
+    """A parent killed outright (SIGKILL, the kernel's out-of-memory killer) cannot remove its blocks; the next
+    match removes those whose process no longer runs and leaves a running one's alone."""
+    from ici_cli.match import shared
+
+    if not shared.available():
+        pytest.skip("no writable /dev/shm on this machine")
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    orphan = shared.SHARED_FOLDER / f"{shared.PREFIX}{gone}-maps-0000"
+    alive = shared.SHARED_FOLDER / f"{shared.PREFIX}{os.getppid()}-maps-0000"
+    orphan.write_bytes(b"x")
+    alive.write_bytes(b"x")
+    try:
+        block, views = shared.create_block({"disparity": ((4, 5), np.float32)}, "maps")
+        assert views["disparity"].shape == (4, 5) and not views["disparity"].any()
+        shared.remove_block(block)
+        assert not orphan.exists() and alive.exists() and not Path(block.path).exists()
+    finally:
+        for path in (orphan, alive):
+            path.unlink(missing_ok=True)

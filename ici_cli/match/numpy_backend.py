@@ -7,6 +7,7 @@ rows of context on each side; rows are taken from the strip in whose interior th
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 
 import numpy as np
@@ -26,6 +27,8 @@ from ici_cli.match.refine import (
 )
 from ici_cli.match.sgm import SgmPenalties, aggregate
 from ici_cli.match.validity import BIT, Masks, invalidating, mask_costs, mask_reasons, range_reasons
+
+log = logging.getLogger(__name__)
 
 #: volume cells per block of rows of the coarse cost (its sums, 2 bytes a cell per side, stay in the core's cache)
 VOLUME_BLOCK_CELLS = 1 << 18
@@ -435,16 +438,66 @@ def _close_strip_pools() -> None:
         _STRIP_POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
 
 
-def _match_strip(task) -> tuple[MatchResult, dict]:
-    """Match one strip (a task of :func:`match_views_numpy`): its maps inside ``keep`` and its timings (s).
+@dataclasses.dataclass
+class StripTask:
+    """One strip of a match, as a worker process receives it.
 
-    A task of a transposed problem holds its strip in the images' own orientation: the worker transposes it,
-    and its maps back, so that the parent never copies the whole stack or its maps for a transposition."""
-    reference_part, others_part, baselines, params, search, axis, keep_start, keep_stop, pair, fine, continuous, \
-        masks_part, transposed, codes, origin = task
+    ``start``/``stop``: the strip's rows (or columns, ``axis`` 1) of the problem, context included;
+    ``keep_start``/``keep_stop``: the ones it decides. The images are either the strip's parts (``reference``,
+    ``others``, ``masks``) or, with ``images_block``, the whole images in shared memory, which the worker cuts;
+    with ``maps_block`` the worker writes its maps into the whole maps there and returns none.
+    A transposed problem's strip of columns is a block of the images' rows, transposed by the worker (and its
+    maps back), so that the parent never copies the whole stack or its maps for a transposition."""
+
+    start: int
+    stop: int
+    keep_start: int
+    keep_stop: int
+    axis: int
+    transposed: bool
+    baselines: list
+    params: MatchParameters
+    search: MatchParameters
+    pair: bool
+    fine: bool
+    continuous: bool
+    codes: dict | None
+    reference: np.ndarray | None = None
+    others: list | None = None
+    masks: Masks | None = None
+    images_block: object = None  # ici_cli.match.shared.SharedBlock
+    maps_block: object = None
+
+
+def _cut(image: np.ndarray | None, task: StripTask) -> np.ndarray | None:
+    """The task's strip of a whole image (a block of rows needs no copy)."""
+    if image is None:
+        return None
+    if task.transposed or not task.axis:
+        return image[task.start:task.stop]
+    return np.ascontiguousarray(image[:, task.start:task.stop])
+
+
+def _strip_images(task: StripTask) -> tuple[np.ndarray, list[np.ndarray], Masks | None]:
+    if task.images_block is None:
+        return task.reference, task.others, task.masks
+    from ici_cli.match.shared import attach_block
+
+    views = attach_block(task.images_block)
+    others = [_cut(views[f"other{i}"], task) for i in range(len(task.baselines))]
+    masks = None
+    if "mask_reference" in views or "mask_other" in views:
+        masks = Masks(_cut(views.get("mask_reference"), task), _cut(views.get("mask_other"), task))
+    return _cut(views["reference"], task), others, masks
+
+
+def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
+    """Match one strip: its maps inside ``keep`` (None when written to the shared maps) and its timings (s)."""
     from ici_cli.match.coarse_to_fine import refined_disparity
 
-    if transposed:
+    reference_part, others_part, masks_part = _strip_images(task)
+    params, search, pair = task.params, task.search, task.pair
+    if task.transposed:
         reference_part, others_part = transpose_image(reference_part), [transpose_image(o) for o in others_part]
         if masks_part is not None:
             masks_part = Masks(transpose_image(masks_part.reference), transpose_image(masks_part.other))
@@ -455,30 +508,43 @@ def _match_strip(task) -> tuple[MatchResult, dict]:
         if masks_part is not None:
             mask_costs(costs, params.labels, masks_part, COST_MAX)
     else:
-        costs = multi_view_volume(reference_part, others_part, baselines, search, whole_shifts=fine)
+        costs = multi_view_volume(reference_part, others_part, task.baselines, search, whole_shifts=task.fine)
     timings["cost"] = time.perf_counter() - t
     result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
-                                     baselines=tuple(baselines), masks=masks_part)
+                                     baselines=tuple(task.baselines), masks=masks_part)
     del costs
-    if fine or continuous:
+    if task.fine or task.continuous:
         t = time.perf_counter()
-        result.disparity = refined_disparity(reference_part, others_part, baselines, result.disparity,
-                                             result.valid, params, from_coarse=fine, axis=axis, origin=origin)
+        result.disparity = refined_disparity(reference_part, others_part, task.baselines, result.disparity,
+                                             result.valid, params, from_coarse=task.fine, axis=task.axis,
+                                             origin=task.start)
         if masks_part is not None and masks_part.reference is not None:
             result.disparity[~masks_part.reference] = np.nan
         timings["refine_continuous"] = time.perf_counter() - t
 
-    if codes is not None:  # the validity codes of the whole image, computed where its strip lies in it
+    if task.codes is not None:  # the validity codes of the whole image, computed where its strip lies in it
         from ici_cli.match.validity import validity_codes
 
         result.validity = validity_codes(grey(reference_part), result.disparity, result.valid, result.validity,
-                                         codes["census_window"], edges=codes["edges"])
+                                         task.codes["census_window"], edges=task.codes["edges"])
+
+    first, last = task.keep_start - task.start, task.keep_stop - task.start
 
     def keep(image):
-        image = image[:, keep_start:keep_stop] if axis else image[keep_start:keep_stop]
-        return transpose_image(image) if transposed else image
+        image = image[:, first:last] if task.axis else image[first:last]
+        return transpose_image(image) if task.transposed else image
 
-    return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
+    if task.maps_block is None:
+        return MatchResult(*(keep(getattr(result, name)) for name in MAPS)), timings
+    from ici_cli.match.shared import attach_block
+
+    maps = attach_block(task.maps_block)
+    for name in MAPS:
+        target = maps[name]
+        target = target[task.keep_start:task.keep_stop] if task.transposed or not task.axis else \
+            target[:, task.keep_start:task.keep_stop]
+        np.copyto(target, keep(getattr(result, name)), casting="no")  # the maps' dtypes are MAP_DTYPES
+    return None, timings
 
 
 def _stitched(done, axis: int, length: int, timings: dict) -> MatchResult:
@@ -506,6 +572,40 @@ def _stitched(done, axis: int, length: int, timings: dict) -> MatchResult:
     if offset != length:
         raise RuntimeError(f"the strips hold {offset} of {length} rows")
     return out
+
+
+#: the maps' pixel types, which the strips written to shared maps must have
+MAP_DTYPES = {"disparity": np.float32, "valid": np.bool_, "score": np.float32, "confidence": np.float32,
+              "validity": np.uint16}
+
+
+def _shared_blocks(reference, others, masks, tasks: list[StripTask]):
+    """Put the whole images and the whole maps in shared memory and point the tasks at them; the two blocks and
+    the maps (views of the second)."""
+    from ici_cli.match import shared
+
+    specs = {"reference": (reference.shape, reference.dtype)}
+    specs.update({f"other{i}": (o.shape, o.dtype) for i, o in enumerate(others)})
+    if masks is not None:
+        specs.update({f"mask_{side}": (m.shape, m.dtype) for side, m in (("reference", masks.reference),
+                                                                          ("other", masks.other)) if m is not None})
+    images_block, images = shared.create_block(specs, "images")
+    try:
+        np.copyto(images["reference"], reference)
+        for i, other in enumerate(others):
+            np.copyto(images[f"other{i}"], other)
+        for side in ("reference", "other"):
+            if f"mask_{side}" in images:
+                np.copyto(images[f"mask_{side}"], getattr(masks, side))
+        maps_block, maps = shared.create_block({name: (reference.shape[:2], MAP_DTYPES[name]) for name in MAPS},
+                                               "maps")
+    except BaseException:
+        shared.remove_block(images_block)
+        raise
+    for task in tasks:
+        task.images_block, task.maps_block = images_block, maps_block
+    del images
+    return images_block, maps_block, MatchResult(*(maps[name] for name in MAPS))
 
 
 def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
@@ -548,40 +648,55 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     strips = strip_rows(length, across, search.labels.size, params,
                         extra_per_px=(8 * len(others) + 64) if fine else 0)
 
-    def task(strip):
-        """A strip's task: its part of every image (a worker process receives only that) and the rest as is."""
-        start, stop, keep_start, keep_stop = strip
+    # which sides of a strip are the image's own edges (the others are cuts inside it)
+    def edges(start, stop):
+        return (True, True, start == 0, stop == length) if axis else (start == 0, stop == length, True, True)
 
-        def cut(image):
-            if image is None:
-                return None
-            # a transposed problem's strip of columns is a block of the images' rows (no copy here)
-            return image[start:stop] if transposed or not axis else np.ascontiguousarray(image[:, start:stop])
-
-        masks_part = None if masks is None else Masks(cut(masks.reference), cut(masks.other))
-        # which sides of the strip are the image's own edges (the others are cuts inside it)
-        edges = ((True, True, start == 0, stop == length) if axis else (start == 0, stop == length, True, True))
-        return (cut(reference), [cut(o) for o in others], baselines, params, search, axis, keep_start - start,
-                keep_stop - start, pair, fine, continuous, masks_part, transposed,
-                {"census_window": tuple(params.census_window), "edges": edges} if codes else None, start)
-
+    tasks = [StripTask(start, stop, keep_start, keep_stop, axis, transposed, list(baselines), params, search, pair,
+                       fine, continuous, {"census_window": tuple(params.census_window), "edges": edges(start, stop)}
+                       if codes else None) for start, stop, keep_start, keep_stop in strips]
     timings: dict = {}
-    tasks = map(task, strips)  # cut one strip at a time where they run here
     workers = strip_workers(params, len(strips))
     if workers > 1:
+        from ici_cli.match import shared
+
         # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×
         # from a second thread but nearly 2× from a second process; the strips are the same for any number of
         # workers, so is the result (tested bit for bit)
+        blocks = (None, None)
+        if shared.available():
+            try:
+                *blocks, out = _shared_blocks(reference, others, masks, tasks)
+            except OSError as error:  # /dev/shm full or too small: the pipes carry the strips
+                log.info("matching strips without shared memory (%s)", error)
+        if blocks[1] is None:
+            for task in tasks:  # each task carries its parts of the images through the pool's pipe
+                task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
+                task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
         pool = strip_pool(workers)
         try:
-            out = _stitched(progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
-                                           total=len(strips)), 0 if transposed else axis, length, timings)
+            done = progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
+                                  total=len(strips))
+            if blocks[1] is None:
+                out = _stitched(done, 0 if transposed else axis, length, timings)
+            else:
+                for _, part_timings in done:
+                    for key, value in part_timings.items():
+                        timings[key] = timings.get(key, 0.0) + value
         except BaseException:  # a worker that died, or an interrupt: no strip of this match runs on
             _STRIP_POOLS.pop(workers, None)
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+        finally:
+            for block in blocks:
+                shared.remove_block(block)
     else:
-        out = _stitched(map(_match_strip, tasks), 0 if transposed else axis, length, timings)
+        def serial(task):  # cut one strip at a time where they run here
+            task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
+            task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
+            return _match_strip(task)
+
+        out = _stitched(map(serial, tasks), 0 if transposed else axis, length, timings)
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out
