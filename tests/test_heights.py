@@ -133,3 +133,30 @@ def test_rectifying_in_blocks_of_triggers_is_rectifying_in_one_piece(rig, monkey
     blocks = linescan.rectify_stack(capture, rect)
     assert np.array_equal(whole, blocks)
     assert (whole == 0).any() and whole[whole != 0].min() >= capture.min() and whole.max() <= capture.max()
+
+
+@pytest.mark.parametrize("dtype, low, high", [(np.uint8, 0, 200), (np.uint8, 12, 255), (np.uint8, 0, 255),
+                                             (np.uint16, 0, 4095), (np.float32, -0.5, 0.75), (np.float32, 0.1, 0.9)])
+def test_the_remap_is_clipped_to_the_captures_range_and_leaves_no_data_at_zero(rig, dtype, low, high):
+    """Whatever the capture's type and range, the rectified stack is the Lanczos remap with its ringing clipped to
+    the capture's [min, max], and a sample beyond the capture stays 0 even where 0 is below that range (the clip
+    takes one pass, or none, where the range allows: a 0 stays 0 when the range holds 0)."""
+    import cv2
+
+    import ici_cli.rectify.linescan as linescan
+
+    camera, rect = rig
+    rng = np.random.default_rng(4)
+    shape = (len(camera.sensor_rows), 300, 128)
+    capture = (rng.integers(low, high + 1, shape) if np.issubdtype(dtype, np.integer)
+               else rng.uniform(low, high, shape)).astype(dtype)
+    capture.flat[:2] = [low, high]
+    result = linescan.rectify_stack(capture, rect)
+    for i in range(shape[0]):
+        map_x = np.broadcast_to(rect.columns[i].astype(np.float32)[None, :], (shape[1], rect.u_virtual.size))
+        map_y = (np.arange(shape[1], dtype=np.float32)[:, None] + rect.offsets[i].astype(np.float32)[None, :])
+        expected = cv2.remap(capture[i], np.ascontiguousarray(map_x), map_y, cv2.INTER_LANCZOS4,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        data = expected != 0
+        expected[data] = np.clip(expected[data], capture.min(), capture.max())
+        assert np.array_equal(result[i], expected), i

@@ -162,6 +162,10 @@ def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> n
 
     views, triggers, _ = images.shape
     low, high = images.min(), images.max()
+    # an integer capture that spans its type's whole range needs no clip: the remap saturates to that range
+    unclipped = (np.issubdtype(images.dtype, np.integer) and low == np.iinfo(images.dtype).min
+                 and high == np.iinfo(images.dtype).max)
+    unsigned = np.issubdtype(images.dtype, np.unsignedinteger)
     width = rectification.u_virtual.size
     out = np.empty((views, triggers, width), images.dtype)
     # blocks of triggers: the maps and the mask of one block are reused for every block and view, where maps of
@@ -183,6 +187,14 @@ def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> n
             block = out[i, start: start + n]
             cv2.remap(source, map_x[:n], map_y[:n], cv2.INTER_LANCZOS4, dst=block, borderMode=cv2.BORDER_CONSTANT,
                       borderValue=0)
+            if unclipped:
+                continue
+            if low <= 0:  # the same clip in one pass: a 0 (outside the capture) stays 0
+                if unsigned:
+                    np.minimum(block, high, out=block)
+                else:
+                    np.clip(block, low, high, out=block)
+                continue
             np.not_equal(block, 0, out=inside[:n])  # 0 marks "outside the capture", which the clip must not lift
             np.clip(block, low, high, out=block, where=inside[:n])
     return out
