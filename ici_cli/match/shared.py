@@ -109,19 +109,11 @@ def remove_orphans() -> None:
             pass
 
 
-#: a worker's mapped blocks, by file, the most recent last: a match's strips all use the same two blocks
-_ATTACHED: dict[str, dict[str, np.ndarray]] = {}
-KEEP_ATTACHED = 4
-
-
 def attach_block(block: SharedBlock) -> dict[str, np.ndarray]:
-    """The views of a block made by the parent (in a worker process; mapped once per block)."""
-    views = _ATTACHED.pop(block.path, None)
-    if views is None:
-        size = max((offset + int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-                    for _, shape, dtype, offset in block.arrays), default=0)
-        views = _views(_map(block.path, size, create=False), block)
-    _ATTACHED[block.path] = views
-    while len(_ATTACHED) > KEEP_ATTACHED:  # older matches' blocks: their files are gone, let the memory go
-        _ATTACHED.pop(next(iter(_ATTACHED)))
-    return views
+    """The views of a block made by the parent (in a worker process).
+
+    Mapped afresh for every strip and let go with its views: a pool kept for a batch's next captures then holds
+    no block of a match that is over (mapping costs only the page faults of the strip's own pages)."""
+    size = max((offset + int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+                for _, shape, dtype, offset in block.arrays), default=0)
+    return _views(_map(block.path, size, create=False), block)
