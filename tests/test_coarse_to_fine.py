@@ -403,3 +403,35 @@ def test_all_nine_views_of_a_light_field_row_and_column_beat_the_best_pair_twice
         nine = bad(match_views(views[40], [views[i] for i in others], baselines, params,
                                transpose=axis == "column").disparity)
         assert nine * 2 <= min(pairs), (axis, nine, min(pairs))
+
+
+def test_a_match_stopped_by_sigterm_leaves_no_shared_memory_behind(sample_stack, tmp_path):
+    """The strip workers share the images and maps through files in /dev/shm: a match stopped by SIGTERM (cron,
+    systemd, CI) while its workers run says so, exits 143 and leaves neither its output nor any of those files."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ici_cli.match import shared
+
+    if not shared.available():
+        pytest.skip("no writable /dev/shm on this machine: the strips go through the pipes")
+    out = tmp_path / "m"
+    process = subprocess.Popen([sys.executable, "-m", "ici_cli", "match", "--views", str(sample_stack), "--vertical",
+                                "--height-range-mm", "-0.5,3.0", "--strip-length", "200", "--workers", "2",
+                                "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pattern = f"{shared.PREFIX}{process.pid}-*"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None and not list(shared.SHARED_FOLDER.glob(pattern)):
+        time.sleep(0.02)
+    assert list(shared.SHARED_FOLDER.glob(pattern)), "the match never made its shared blocks"
+    time.sleep(0.3)  # the workers have strips in hand
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal.SIGTERM, stderr
+    assert "stopped by SIGTERM" in stderr and "Traceback" not in stderr
+    assert not list(shared.SHARED_FOLDER.glob(pattern))
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".m")]
+    assert os.path.exists(sample_stack)
