@@ -214,9 +214,26 @@ def _grid(chunks, camera: MultiLineScanCamera, spacing_mm, basis, origin) -> Hei
         if holes is not None:
             counts[0] -= np.count_nonzero(holes)
         count[band] += counts
-    grid = np.full(cells, np.nan, np.float32)
-    np.divide(total, count, out=grid, where=count > 0, casting="unsafe")  # float64 mean, float32 map
-    return HeightMap(grid.reshape(shape), float(a0), float(b0), spacing, origin, basis)
+    return HeightMap(_means_in_place(total, count).reshape(shape), float(a0), float(b0), spacing, origin, basis)
+
+
+#: cells per block of :func:`_means_in_place`
+MEAN_BLOCK_CELLS = 1 << 16
+
+
+def _means_in_place(total: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """total / count (NaN where count is 0) as float32, written over the front half of ``total``'s own memory.
+
+    A fresh float32 map of 8 million cells (20 000 triggers) was 0.2 s of first touches on this kind of virtual
+    machine. Block by block in ascending order, a block's float32 values land on float64 cells that the block,
+    or one before it, has already read."""
+    out = total.view(np.float32)[: total.size]
+    for start in range(0, total.size, MEAN_BLOCK_CELLS):
+        block = slice(start, start + MEAN_BLOCK_CELLS)
+        n = count[block]
+        means = np.divide(total[block], n, out=np.full(n.shape, np.nan), where=n > 0)  # float64, then float32
+        out[block] = means
+    return out
 
 
 def _cell(coordinate: np.ndarray, start: float, spacing: float, holes: np.ndarray | None) -> np.ndarray:

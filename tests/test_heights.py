@@ -160,3 +160,21 @@ def test_the_remap_is_clipped_to_the_captures_range_and_leaves_no_data_at_zero(r
         data = expected != 0
         expected[data] = np.clip(expected[data], capture.min(), capture.max())
         assert np.array_equal(result[i], expected), i
+
+
+@pytest.mark.parametrize("block", [1, 7, 1 << 16])
+def test_the_cells_means_written_over_their_sums_are_the_means(monkeypatch, block):
+    """The height map's means are written as float32 over the front half of the float64 sums' own memory, a block
+    of cells at a time: whatever the block (here one cell, 7 cells, the default), each is its sum / count in
+    float64 rounded to float32, NaN where the cell holds no point."""
+    import ici_cli.heights as heights
+
+    monkeypatch.setattr(heights, "MEAN_BLOCK_CELLS", block)
+    rng = np.random.default_rng(6)
+    count = rng.integers(0, 4, 1001).astype(np.int32)
+    total = rng.normal(1.5, 2.0, count.size) * count
+    expected = np.full(count.size, np.nan, np.float32)
+    np.divide(total, count, out=expected, where=count > 0, casting="unsafe")
+    means = heights._means_in_place(total.copy(), count)
+    assert means.dtype == np.float32 and means.shape == count.shape
+    assert np.array_equal(means, expected, equal_nan=True)

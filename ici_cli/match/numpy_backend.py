@@ -663,18 +663,19 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
         # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×
         # from a second thread but nearly 2× from a second process; the strips are the same for any number of
         # workers, so is the result (tested bit for bit)
-        blocks = (None, None)
-        if shared.available():
-            try:
-                *blocks, out = _shared_blocks(reference, others, masks, tasks)
-            except OSError as error:  # /dev/shm full or too small: the pipes carry the strips
-                log.info("matching strips without shared memory (%s)", error)
-        if blocks[1] is None:
-            for task in tasks:  # each task carries its parts of the images through the pool's pipe
-                task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
-                task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
         pool = strip_pool(workers)
+        blocks = (None, None)
         try:
+            if shared.available():
+                try:
+                    *blocks, out = _shared_blocks(reference, others, masks, tasks)
+                except OSError as error:  # /dev/shm full or too small: the pipes carry the strips
+                    log.info("matching strips without shared memory (%s)", error)
+            if blocks[1] is None:
+                for task in tasks:  # each task carries its parts of the images through the pool's pipe
+                    task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
+                    task.masks = None if masks is None else Masks(_cut(masks.reference, task),
+                                                                  _cut(masks.other, task))
             done = progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
                                   total=len(strips))
             if blocks[1] is None:
@@ -691,10 +692,13 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
             for block in blocks:
                 shared.remove_block(block)
     else:
-        def serial(task):  # cut one strip at a time where they run here
+        def serial(task):  # cut one strip at a time where they run here, and let it go once matched
             task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
             task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
-            return _match_strip(task)
+            try:
+                return _match_strip(task)
+            finally:
+                task.reference = task.others = task.masks = None
 
         out = _stitched(map(serial, tasks), 0 if transposed else axis, length, timings)
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
