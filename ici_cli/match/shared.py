@@ -1,8 +1,9 @@
 """Arrays that a match shares with its strip worker processes instead of sending them through pipes.
 
-A 20 000-trigger stack of 11 views is 92 MB and its five maps 126 MB. Sent through the process pool's pipes,
+A 20 000-trigger stack of 9 views is 76 MB and its five maps 126 MB. Sent through the process pool's pipes,
 every byte is pickled, written, read and unpickled, and the parent then copies each strip's maps into the
-whole maps: about 4 s of the parent's CPU on a 2-core machine whose cores the two workers need. Here the parent
+whole maps: about 1 s of the parent's CPU (4.0 s in all, 2.7–3.1 s now) on a 2-core machine whose cores the
+two workers need. Here the parent
 puts the images in one block of shared memory and allocates the maps in another; each worker reads its strip
 and writes its maps where they belong, and only the task's few numbers travel.
 
