@@ -182,6 +182,20 @@ def test_codes_computed_in_strips_are_those_of_the_whole_image(transpose):
         assert np.array_equal(filled, ~strips.valid & np.isfinite(strips.disparity))
 
 
+def _textured_pair():
+    """A synthetic pair (no shared data needed, so that CI runs the strip tests): blurred noise, its right view
+    the left one shifted by SHIFT px."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    texture = cv2.GaussianBlur(rng.random((375, 450)).astype(np.float32) * 255, (0, 0), 1.5)
+    left = np.clip((texture - texture.mean()) * 5 + 128, 0, 255).astype(np.uint8)
+    right = np.empty_like(left)
+    right[:, : -SHIFT] = left[:, SHIFT:]
+    right[:, -SHIFT:] = left[:, -1:]
+    return left, right
+
+
 @pytest.mark.parametrize("shared_memory", [True, False])
 def test_a_masked_pair_matched_in_strips_by_two_processes_equals_one_process(monkeypatch, shared_memory):
     """Strip workers read the images and masks from shared memory and write the maps there (or, where /dev/shm
@@ -191,7 +205,7 @@ def test_a_masked_pair_matched_in_strips_by_two_processes_equals_one_process(mon
 
     if not shared_memory:
         monkeypatch.setattr(shared, "available", lambda: False)
-    left, right = _shifted_teddy()
+    left, right = _textured_pair()
     mask = np.ones(left.shape, bool)
     mask[100:140, 150:230] = False
     band = np.ones(right.shape, bool)
@@ -212,7 +226,7 @@ def test_shared_memory_that_cannot_hold_the_strips_falls_back_to_the_pipes(monke
 
     from ici_cli.match import shared
 
-    left, right = _shifted_teddy()
+    left, right = _textured_pair()
     params = MatchParameters(max_disparity=31, strip_length=120, strip_overlap=24)
     expected = match_pair(left, right, dataclasses.replace(params, workers=1))
 
