@@ -152,7 +152,7 @@ def _checked_series(tif, path: Path):
         declared_strips = math.prod(page.chunked)
         held = min(len(page.dataoffsets), len(page.databytecounts))
         if held < declared_strips:
-            kind = "tiles" if page.is_tiled else "strips"
+            kind = "tiles" if page.keyframe.is_tiled else "strips"  # a TiffFrame: its key page says
             raise InputError(f"not a readable TIFF (page {index + 1} declares {declared_strips} {kind} of pixels "
                              f"but holds {held}: corrupt or truncated)", path=path)
     return series
