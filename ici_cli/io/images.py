@@ -85,10 +85,9 @@ MAX_EXPANSION = 2048
 def _check_ifd_chain(path: Path, size: int) -> None:
     """Walk the chain of image file directories (one per page) and refuse one that loops back on itself.
 
-    tifffile finds a loop only at its 100th page, and while it gathers a series it can walk a loop onto a
-    directory that points at itself for ever (a 1-byte change in an 850-byte file is enough). Each directory
-    holds at least its tag count and its next offset, so a chain longer than the file's size allows is corrupt
-    as well; the walk reads a few bytes per page."""
+    tifffile looks for a loop only at its 100th page, and while it gathers a series it can walk a loop for ever
+    (five changed bytes in a 512-byte capture were enough). The walk reads a few bytes per page, and stops at the
+    end of the file or after as many directories as the file has room for."""
     import struct
 
     with open(path, "rb") as fh:

@@ -478,6 +478,12 @@ def _cut(image: np.ndarray | None, task: StripTask) -> np.ndarray | None:
     return np.ascontiguousarray(image[:, task.start:task.stop])
 
 
+def _give_parts(task: StripTask, reference, others, masks: Masks | None) -> None:
+    """Hand the task its strip of every image (and mask)."""
+    task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
+    task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
+
+
 def _strip_images(task: StripTask) -> tuple[np.ndarray, list[np.ndarray], Masks | None]:
     if task.images_block is None:
         return task.reference, task.others, task.masks
@@ -673,9 +679,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
                     log.info("matching strips without shared memory (%s)", error)
             if blocks[1] is None:
                 for task in tasks:  # each task carries its parts of the images through the pool's pipe
-                    task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
-                    task.masks = None if masks is None else Masks(_cut(masks.reference, task),
-                                                                  _cut(masks.other, task))
+                    _give_parts(task, reference, others, masks)
             done = progress.steps(pool.map(_match_strip, tasks), what="matching strips", unit="strip",
                                   total=len(strips))
             if blocks[1] is None:
@@ -693,8 +697,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
                 shared.remove_block(block)
     else:
         def serial(task):  # cut one strip at a time where they run here, and let it go once matched
-            task.reference, task.others = _cut(reference, task), [_cut(o, task) for o in others]
-            task.masks = None if masks is None else Masks(_cut(masks.reference, task), _cut(masks.other, task))
+            _give_parts(task, reference, others, masks)
             try:
                 return _match_strip(task)
             finally:
