@@ -34,8 +34,12 @@ def _scene(name):
 def _shifted_teddy():
     from ici_cli.io.images import read_image
 
-    left = read_image(shared_dataset("middlebury_v2") / "teddy" / "imL.png", grayscale=True)
-    # a whole-pixel shift is exact: the right view is the left one moved by SHIFT px, its last SHIFT columns new
+    return _with_shifted_right(read_image(shared_dataset("middlebury_v2") / "teddy" / "imL.png", grayscale=True))
+
+
+def _with_shifted_right(left):
+    """``left`` and a right view that is it moved by SHIFT px (a whole-pixel shift is exact; its last SHIFT
+    columns are new)."""
     right = np.empty_like(left)
     right[:, : -SHIFT] = left[:, SHIFT:]
     right[:, -SHIFT:] = left[:, -1:]
@@ -189,11 +193,7 @@ def _textured_pair():
 
     rng = np.random.default_rng(7)
     texture = cv2.GaussianBlur(rng.random((375, 450)).astype(np.float32) * 255, (0, 0), 1.5)
-    left = np.clip((texture - texture.mean()) * 5 + 128, 0, 255).astype(np.uint8)
-    right = np.empty_like(left)
-    right[:, : -SHIFT] = left[:, SHIFT:]
-    right[:, -SHIFT:] = left[:, -1:]
-    return left, right
+    return _with_shifted_right(np.clip((texture - texture.mean()) * 5 + 128, 0, 255).astype(np.uint8))
 
 
 @pytest.mark.parametrize("shared_memory", [True, False])

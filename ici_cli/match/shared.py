@@ -29,9 +29,11 @@ ALIGN = 64  # bytes: every array starts on a cache line
 
 @dataclass(frozen=True)
 class SharedBlock:
-    """Where a block's arrays lie: its file, and each array's name, shape, dtype and byte offset."""
+    """Where a block's arrays lie: its file, its size in bytes, and each array's name, shape, dtype and byte
+    offset."""
 
     path: str
+    size: int
     arrays: tuple[tuple[str, tuple[int, ...], str, int], ...]
 
 
@@ -73,8 +75,8 @@ def create_block(specs: dict[str, tuple[tuple[int, ...], np.dtype]], tag: str) -
         arrays.append((name, tuple(int(n) for n in shape), dtype.str, offset))
         offset += -(-int(np.prod(shape, dtype=np.int64)) * dtype.itemsize // ALIGN) * ALIGN
     path = str(SHARED_FOLDER / f"{PREFIX}{os.getpid()}-{tag}-{os.urandom(4).hex()}")
-    block = SharedBlock(path, tuple(arrays))
-    return block, _views(_map(path, offset, create=True), block)
+    block = SharedBlock(path, offset, tuple(arrays))
+    return block, _views(_map(path, block.size, create=True), block)
 
 
 def remove_block(block: SharedBlock | None) -> None:
@@ -115,6 +117,4 @@ def attach_block(block: SharedBlock) -> dict[str, np.ndarray]:
 
     Mapped afresh for every strip and let go with its views: a pool kept for a batch's next captures then holds
     no block of a match that is over (mapping costs only the page faults of the strip's own pages)."""
-    size = max((offset + int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
-                for _, shape, dtype, offset in block.arrays), default=0)
-    return _views(_map(block.path, size, create=False), block)
+    return _views(_map(block.path, block.size, create=False), block)
