@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ici_cli.heights import height_map, line_scan_points, line_scan_surface, surface_height_map
-from ici_cli.rectify.linescan import plan
+from ici_cli.rectify.linescan import plan, rectify_stack
 from ici_cli.simulate.ici import IciParameters, line_scan_camera
 
 
@@ -135,14 +135,34 @@ def test_rectifying_in_blocks_of_triggers_is_rectifying_in_one_piece(rig, monkey
     assert (whole == 0).any() and whole[whole != 0].min() >= capture.min() and whole.max() <= capture.max()
 
 
+def _lanczos_by_definition(view: np.ndarray, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """The 2-D Lanczos (a = 4) interpolation of ``view`` at (rows, columns) (T', W') in float64, tap by tap, a sample
+    beyond the view reading 0: what the rectification computes, written out from the kernel's definition."""
+    total = np.zeros(rows.shape)
+    top, left = np.floor(rows).astype(int), np.floor(columns).astype(int)
+
+    def weights(fraction):
+        d = np.arange(-3, 5)[:, None, None] - fraction[None]
+        w = np.sinc(d) * np.sinc(d / 4)
+        return w / w.sum(axis=0)
+
+    wy, wx = weights(rows - top), weights(columns - left)
+    padded = np.pad(view.astype(np.float64), 8)  # 8 zeros a side: every tap that reaches beyond reads 0
+    for a in range(8):
+        r = np.clip(top + a - 3 + 8, 0, padded.shape[0] - 1)
+        for b in range(8):
+            c = np.clip(left + b - 3 + 8, 0, padded.shape[1] - 1)
+            total += wy[a] * wx[b] * padded[r, c]
+    return total
+
+
 @pytest.mark.parametrize("dtype, low, high", [(np.uint8, 0, 200), (np.uint8, 12, 255), (np.uint8, 0, 255),
                                              (np.uint16, 0, 4095), (np.float32, -0.5, 0.75), (np.float32, 0.1, 0.9)])
 def test_the_remap_is_clipped_to_the_captures_range_and_leaves_no_data_at_zero(rig, dtype, low, high):
-    """Whatever the capture's type and range, the rectified stack is the Lanczos remap with its ringing clipped to
-    the capture's [min, max], and a sample beyond the capture stays 0 even where 0 is below that range (the clip
-    takes one pass, or none, where the range allows: a 0 stays 0 when the range holds 0)."""
-    import cv2
-
+    """Whatever the capture's type and range, the rectified stack is the Lanczos interpolation at each sample's
+    exact position (rounded and saturated for integer types) with its ringing clipped to the capture's [min, max],
+    and a sample beyond the capture stays 0 even where 0 is below that range (the clip takes one pass, or none,
+    where the range allows: a 0 stays 0 when the range holds 0)."""
     import ici_cli.rectify.linescan as linescan
 
     camera, rect = rig
@@ -152,14 +172,57 @@ def test_the_remap_is_clipped_to_the_captures_range_and_leaves_no_data_at_zero(r
                else rng.uniform(low, high, shape)).astype(dtype)
     capture.flat[:2] = [low, high]
     result = linescan.rectify_stack(capture, rect)
+    integer = np.issubdtype(dtype, np.integer)
     for i in range(shape[0]):
-        map_x = np.broadcast_to(rect.columns[i].astype(np.float32)[None, :], (shape[1], rect.u_virtual.size))
-        map_y = (np.arange(shape[1], dtype=np.float32)[:, None] + rect.offsets[i].astype(np.float32)[None, :])
-        expected = cv2.remap(capture[i], np.ascontiguousarray(map_x), map_y, cv2.INTER_LANCZOS4,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        data = expected != 0
-        expected[data] = np.clip(expected[data], capture.min(), capture.max())
-        assert np.array_equal(result[i], expected), i
+        rows = np.arange(shape[1])[:, None] + rect.offsets[i][None, :]
+        columns = np.broadcast_to(rect.columns[i][None, :], rows.shape)
+        exact = _lanczos_by_definition(capture[i], rows, columns)
+        if integer:
+            exact = np.clip(np.rint(exact), np.iinfo(dtype).min, np.iinfo(dtype).max)
+        beyond = (np.floor(rows) + 4 < 0) | (np.floor(rows) - 3 > shape[1] - 1)  # every tap beyond the triggers
+        assert (result[i][beyond] == 0).all(), i
+        data = (result[i] != 0) & (exact != 0)  # (a sum of 0 is "no data"; float32 rounding may tip one either way)
+        expected = np.clip(exact[data], capture.min(), capture.max())
+        # float32 sums against float64: a value within ~1e-5 of a rounding boundary may round the other way
+        tolerance = 1 if integer else 1e-5
+        assert np.abs(result[i][data] - expected).max() <= tolerance, i
+        assert np.mean(result[i][data] != expected) < (0.01 if integer else 1.0), i
+        assert result[i][result[i] != 0].min() >= capture.min() and result[i].max() <= capture.max()
+
+
+def test_the_rectification_interpolates_at_the_exact_sub_pixel_position(rig):
+    """A smooth pattern (a sum of waves of 0.02–0.05 cycles per px) sampled as a float32 capture: each rectified
+    sample is the Lanczos interpolation at its view's exact trigger + offset and column (within 1e-4 of the
+    pattern's amplitude of the float64 definition), and so the pattern there to within Lanczos's own error (0.2–0.3 %
+    of the amplitude at these frequencies). OpenCV's remap rounds every position to 1/32 px and misses the
+    definition by ~100× more (the sub-pixel disparities the heights come from need the exact position)."""
+    import cv2
+
+    camera, rect = rig
+    views, triggers, width = len(camera.sensor_rows), 400, camera.width
+    amplitude = 2.2
+
+    def pattern(t, c):
+        return (np.sin(2 * np.pi * (0.041 * t + 0.023 * c)) + 0.7 * np.cos(2 * np.pi * (0.047 * t - 0.031 * c + 0.3))
+                + 0.5 * np.sin(2 * np.pi * 0.043 * c))
+
+    t, c = np.meshgrid(np.arange(triggers), np.arange(width), indexing="ij")
+    capture = np.stack([pattern(t, c)] * views).astype(np.float32)
+    result = rectify_stack(capture, rect)
+    for i in range(views):
+        rows = np.arange(triggers)[:, None] + rect.offsets[i][None, :]
+        columns = np.broadcast_to(rect.columns[i][None, :], rows.shape)
+        # away from the capture's first and last triggers and columns, where the taps reach beyond it
+        keep = (rows > 4) & (rows < triggers - 5) & (columns > 4) & (columns < width - 5)
+        # (clipped to the capture's range as the rectification's ringing is)
+        definition = np.clip(_lanczos_by_definition(capture[i], rows, columns), capture.min(), capture.max())
+        remapped = cv2.remap(capture[i], np.ascontiguousarray(columns, dtype=np.float32), rows.astype(np.float32),
+                             cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        remapped = np.clip(remapped, capture.min(), capture.max())
+        ours = np.abs(result[i] - definition)[keep].max()
+        assert ours < 1e-4 * amplitude, i
+        assert np.abs(remapped - definition)[keep].max() > 20 * ours, i
+        assert np.abs(result[i] - pattern(rows, columns))[keep].max() < 0.004 * amplitude, i
 
 
 @pytest.mark.parametrize("block", [1, 7, 1 << 16])

@@ -10,7 +10,7 @@ stage plane, so that the stage is at disparity 0 in every view and the remaining
 views is proportional to the height above the stage.
 
 Rectified view i, trigger k, column j shows capture view i at trigger k + offset_i(j), sub-pixel
-column c_i(j); one Lanczos remap per view does both steps.
+column c_i(j); one separable Lanczos resampling per view does both steps.
 """
 
 from __future__ import annotations
@@ -144,64 +144,154 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
                                  height_per_disparity, R, calibrated, assumed)
 
 
+def lanczos4_weights(fractions: np.ndarray) -> np.ndarray:
+    """(8, n) float32 weights of the Lanczos kernel (a = 4) for samples at ``floor + fractions`` (n,), taps at
+    floor − 3 … floor + 4, normalised to sum 1 as OpenCV's INTER_LANCZOS4 does."""
+    distance = np.arange(-3, 5)[:, None] - np.asarray(fractions, np.float64)[None, :]
+    weights = np.sinc(distance) * np.sinc(distance / 4)
+    return (weights / weights.sum(axis=0)).astype(np.float32)
+
+
+@dataclass
+class _ViewResampler:
+    """One view's rectification as two 1-D Lanczos passes: along each trigger's row, output column j is
+    Σ_k wx[k, j] · capture[column floor(c_j) − 3 + k]; along the triggers, output trigger t of column j is
+    Σ_k wy[k, j] · row-resampled[t + n_j − 3 + k], with n_j and wy the integer part and the fraction's weights of
+    the column's trigger offset (one slice of columns per distinct n_j). Element-wise sums in a fixed order: the
+    same result for any block of triggers (a BLAS product's rounding would depend on its size)."""
+
+    taps: np.ndarray  # (8, W') columns of the capture padded by 4 zero columns a side (a tap beyond it reads 0)
+    wx: np.ndarray  # (8, W') their weights
+    shifts: list[tuple[int, slice | np.ndarray, np.ndarray]]  # (n, its output columns, their (8, m) weights)
+    lowest: int  # the smallest and largest n: the rows of the row-resampled block a block of output needs
+    highest: int
+
+
+#: zero columns each side of a block of the capture, so that a tap beyond its edge reads 0 (OpenCV's
+#: BORDER_CONSTANT) without a test per tap
+PAD_COLUMNS = 4
+
+
+def _view_resampler(columns: np.ndarray, offsets: np.ndarray, width: int) -> _ViewResampler:
+    ix = np.floor(columns).astype(np.int64)
+    taps = np.clip(ix[None, :] + np.arange(-3, 5)[:, None], -PAD_COLUMNS, width + PAD_COLUMNS - 1) + PAD_COLUMNS
+    n = np.floor(offsets).astype(np.int64)
+    wy = lanczos4_weights(offsets - n)
+    shifts = []
+    for value in np.unique(n):
+        where = np.flatnonzero(n == value)
+        contiguous = where[-1] - where[0] + 1 == where.size
+        chosen = slice(int(where[0]), int(where[-1]) + 1) if contiguous else where
+        shifts.append((int(value), chosen, np.ascontiguousarray(wy[:, chosen])))
+    return _ViewResampler(taps, lanczos4_weights(columns - ix), shifts, int(n.min()), int(n.max()))
+
+
+def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray, rows: int) -> None:
+    """Rectify one view (T, W) into ``out`` (T, W'), a block of ``rows`` output triggers at a time: the block's
+    row pass covers the triggers its shifts read (block + spread of n + 7), so both passes stay in cache."""
+    triggers, width = source.shape
+    integer = np.issubdtype(out.dtype, np.integer)
+    limits = (np.iinfo(out.dtype).min, np.iinfo(out.dtype).max) if integer else None
+    span = rows + resampler.highest - resampler.lowest + 7
+    piece = np.zeros((span, width + 2 * PAD_COLUMNS), np.float32)
+    resampled = np.empty((span, out.shape[1]), np.float32)
+    gathered = np.empty_like(resampled)
+    total = np.empty((rows, out.shape[1]), np.float32)
+    term = np.empty_like(total)
+    for t0 in range(0, triggers, rows):
+        t1 = min(triggers, t0 + rows)
+        first = t0 + resampler.lowest - 3  # the capture trigger in the row-resampled block's row 0
+        needed = t1 - t0 + resampler.highest - resampler.lowest + 7
+        a, b = max(first, 0), min(first + needed, triggers)  # triggers beyond the capture read 0
+        piece[:needed] = 0
+        if a < b:
+            piece[a - first: b - first, PAD_COLUMNS: PAD_COLUMNS + width] = source[a:b]
+        rows_in, part, scratch = piece[:needed], resampled[:needed], gathered[:needed]
+        np.take(rows_in, resampler.taps[0], axis=1, out=part)
+        np.multiply(part, resampler.wx[0], out=part)
+        for k in range(1, 8):
+            np.take(rows_in, resampler.taps[k], axis=1, out=scratch)
+            np.multiply(scratch, resampler.wx[k], out=scratch)
+            np.add(part, scratch, out=part)
+        block = total[: t1 - t0]
+        for n, chosen, wy in resampler.shifts:
+            base = n - resampler.lowest  # row of the block for output t0, tap k = 0
+            if isinstance(chosen, slice):
+                np.multiply(resampled[base: base + t1 - t0, chosen], wy[0], out=block[:, chosen])
+                for k in range(1, 8):
+                    np.multiply(resampled[base + k: base + k + t1 - t0, chosen], wy[k], out=term[: t1 - t0, chosen])
+                    np.add(block[:, chosen], term[: t1 - t0, chosen], out=block[:, chosen])
+            else:
+                sums = resampled[base: base + t1 - t0][:, chosen] * wy[0]
+                for k in range(1, 8):
+                    sums += resampled[base + k: base + k + t1 - t0][:, chosen] * wy[k]
+                block[:, chosen] = sums
+        if integer:  # rounded and saturated as OpenCV's remap does
+            np.rint(block, out=block)
+            np.clip(block, limits[0], limits[1], out=block)
+        out[t0:t1] = block
+
+
 def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> np.ndarray:
-    """Rectify a capture (L, T, W) into (L, T, W') with one Lanczos (8×8 taps) remap per view.
+    """Rectify a capture (L, T, W) into (L, T, W') with a Lanczos (a = 4, 8 taps per axis) resampling per view.
 
     Every view is shifted by a fraction of a trigger that differs per view and column, and the heights come
     from sub-pixel disparities between the views: an interpolation kernel whose phase depends on the
     fraction moves them. Bilinear and OpenCV's bicubic remaps do (a narrow-field rig, 5 mm of height per
     disparity: steps −14 and +25 µm RMS with the true calibration), Lanczos far less (7.7 µm; on the sample
-    and the sweep's rigs 1–5 µm either way), for 0.5 s more at 20 000 triggers.
+    and the sweep's rigs 1–5 µm either way).
+
+    The resampling is separable: output column j reads capture column c_j at every trigger, and output trigger t
+    of column j reads trigger t + offset_j, so one pass along the rows and one along the triggers (16 taps per
+    pixel) do what OpenCV's 2-D remap does with 64, and at the exact fraction, where the remap rounds every
+    sample position to 1/32 px. Views are rectified on the worker threads, each view whole by one thread, so the
+    stack is the same for any thread count.
 
     Samples outside the capture (at the start and end of the trigger range, where a view's offset
     reaches beyond the recording) are 0. Lanczos rings at sharp edges; the result is clipped to the capture's
     range of values, since a value beyond it is no grey level the camera recorded (and a 12-bit capture would
     read as a deeper one).
     """
-    import cv2
+    from concurrent.futures import ThreadPoolExecutor
 
-    views, triggers, _ = images.shape
+    from ici_cli.threads import worker_threads
+
+    views, triggers, capture_width = images.shape
     low, high = images.min(), images.max()
-    # an integer capture that spans its type's whole range needs no clip: the remap saturates to that range
+    # an integer capture that spans its type's whole range needs no clip: the resampling saturates to that range
     unclipped = (np.issubdtype(images.dtype, np.integer) and low == np.iinfo(images.dtype).min
                  and high == np.iinfo(images.dtype).max)
     unsigned = np.issubdtype(images.dtype, np.unsignedinteger)
     width = rectification.u_virtual.size
     out = np.empty((views, triggers, width), images.dtype)
-    # blocks of triggers: the maps and the mask of one block are reused for every block and view, where maps of
-    # the whole capture would be 70 MB of fresh memory per view at 20 000 triggers (slow to touch on this kind of
-    # virtual machine); each output pixel depends on its own map entries only, so the result is the same
     rows = min(triggers, max(1, RECTIFY_BLOCK_PIXELS // max(width, 1)))
-    map_x = np.empty((rows, width), np.float32)
-    map_y = np.empty((rows, width), np.float32)
-    inside = np.empty((rows, width), bool)
-    k = np.arange(rows, dtype=np.float32)[:, None]
-    for i in range(views):
-        source = np.ascontiguousarray(images[i])
-        columns = rectification.columns[i].astype(np.float32)[None, :]
-        offsets = rectification.offsets[i].astype(np.float32)[None, :]
+
+    def one(i: int) -> None:
+        resampler = _view_resampler(rectification.columns[i], rectification.offsets[i], capture_width)
+        _rectify_view(images[i], resampler, out[i], rows)
+        if unclipped:
+            return
+        view = out[i]
+        if low <= 0:  # the same clip in one pass: a 0 (outside the capture) stays 0
+            if unsigned:
+                np.minimum(view, high, out=view)
+            else:
+                np.clip(view, low, high, out=view)
+            return
+        # 0 marks "outside the capture", which the clip must not lift; a block at a time keeps the mask small
+        inside = np.empty((rows, width), bool)
         for start in range(0, triggers, rows):
-            n = min(rows, triggers - start)
-            map_x[:n] = columns
-            np.add(k[:n] + np.float32(start), offsets, out=map_y[:n])
-            block = out[i, start: start + n]
-            cv2.remap(source, map_x[:n], map_y[:n], cv2.INTER_LANCZOS4, dst=block, borderMode=cv2.BORDER_CONSTANT,
-                      borderValue=0)
-            if unclipped:
-                continue
-            if low <= 0:  # the same clip in one pass: a 0 (outside the capture) stays 0
-                if unsigned:
-                    np.minimum(block, high, out=block)
-                else:
-                    np.clip(block, low, high, out=block)
-                continue
-            np.not_equal(block, 0, out=inside[:n])  # 0 marks "outside the capture", which the clip must not lift
-            np.clip(block, low, high, out=block, where=inside[:n])
+            block = view[start: start + rows]
+            np.not_equal(block, 0, out=inside[: len(block)])
+            np.clip(block, low, high, out=block, where=inside[: len(block)])
+
+    with ThreadPoolExecutor(worker_threads()) as pool:
+        list(pool.map(one, range(views)))
     return out
 
 
-#: output pixels per block of triggers that :func:`rectify_stack` remaps at a time
-RECTIFY_BLOCK_PIXELS = 1 << 20
+#: output pixels per block of triggers that :func:`rectify_stack` resamples at a time (both passes in cache)
+RECTIFY_BLOCK_PIXELS = 1 << 17
 
 
 def rectified_position(rectification: LineScanRectification, view: int, trigger: np.ndarray,
