@@ -157,11 +157,13 @@ class _ViewResampler:
     """One view's rectification as two 1-D Lanczos passes: along each trigger's row, output column j is
     Σ_k wx[k, j] · capture[column floor(c_j) − 3 + k]; along the triggers, output trigger t of column j is
     Σ_k wy[k, j] · row-resampled[t + n_j − 3 + k], with n_j and wy the integer part and the fraction's weights of
-    the column's trigger offset (one slice of columns per distinct n_j). Element-wise sums in a fixed order: the
-    same result for any block of triggers (a BLAS product's rounding would depend on its size)."""
+    the column's trigger offset. Both passes read slices, not gathers: the row pass one per run of output columns
+    whose floor(c_j) rise by one column each (a few runs per view), the trigger pass one per distinct n_j.
+    Element-wise sums in a fixed order: the same result for any block of triggers (a BLAS product's rounding
+    would depend on its size)."""
 
-    taps: np.ndarray  # (8, W') columns of the capture padded by 4 zero columns a side (a tap beyond it reads 0)
-    wx: np.ndarray  # (8, W') their weights
+    runs: list[tuple[slice, int, np.ndarray]]  # (output columns, padded capture column of their first tap 0,
+    #                                             their (8, m) weights): floor(c_j) rises by one along a run
     shifts: list[tuple[int, slice | np.ndarray, np.ndarray]]  # (n, its output columns, their (8, m) weights)
     lowest: int  # the smallest and largest n: the rows of the row-resampled block a block of output needs
     highest: int
@@ -174,7 +176,12 @@ PAD_COLUMNS = 4
 
 def _view_resampler(columns: np.ndarray, offsets: np.ndarray, width: int) -> _ViewResampler:
     ix = np.floor(columns).astype(np.int64)
-    taps = np.clip(ix[None, :] + np.arange(-3, 5)[:, None], -PAD_COLUMNS, width + PAD_COLUMNS - 1) + PAD_COLUMNS
+    if ix.min() - 3 < -PAD_COLUMNS or ix.max() + 4 > width + PAD_COLUMNS - 1:
+        raise ValueError("a rectified column samples beyond the capture's columns")  # plan() keeps them inside
+    wx = lanczos4_weights(columns - ix)
+    breaks = np.flatnonzero(np.diff(ix) != 1) + 1
+    runs = [(slice(int(a), int(b)), int(ix[a]) - 3 + PAD_COLUMNS, np.ascontiguousarray(wx[:, a:b]))
+            for a, b in zip(np.r_[0, breaks], np.r_[breaks, ix.size])]
     n = np.floor(offsets).astype(np.int64)
     wy = lanczos4_weights(offsets - n)
     shifts = []
@@ -183,7 +190,7 @@ def _view_resampler(columns: np.ndarray, offsets: np.ndarray, width: int) -> _Vi
         contiguous = where[-1] - where[0] + 1 == where.size
         chosen = slice(int(where[0]), int(where[-1]) + 1) if contiguous else where
         shifts.append((int(value), chosen, np.ascontiguousarray(wy[:, chosen])))
-    return _ViewResampler(taps, lanczos4_weights(columns - ix), shifts, int(n.min()), int(n.max()))
+    return _ViewResampler(runs, shifts, int(n.min()), int(n.max()))
 
 
 def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray, rows: int) -> None:
@@ -195,7 +202,7 @@ def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray
     span = rows + resampler.highest - resampler.lowest + 7
     piece = np.zeros((span, width + 2 * PAD_COLUMNS), np.float32)
     resampled = np.empty((span, out.shape[1]), np.float32)
-    gathered = np.empty_like(resampled)
+    products = np.empty_like(resampled)
     total = np.empty((rows, out.shape[1]), np.float32)
     term = np.empty_like(total)
     for t0 in range(0, triggers, rows):
@@ -206,13 +213,13 @@ def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray
         piece[:needed] = 0
         if a < b:
             piece[a - first: b - first, PAD_COLUMNS: PAD_COLUMNS + width] = source[a:b]
-        rows_in, part, scratch = piece[:needed], resampled[:needed], gathered[:needed]
-        np.take(rows_in, resampler.taps[0], axis=1, out=part)
-        np.multiply(part, resampler.wx[0], out=part)
-        for k in range(1, 8):
-            np.take(rows_in, resampler.taps[k], axis=1, out=scratch)
-            np.multiply(scratch, resampler.wx[k], out=scratch)
-            np.add(part, scratch, out=part)
+        for chosen, tap, wx in resampler.runs:
+            m = chosen.stop - chosen.start
+            part, scratch = resampled[:needed, chosen], products[:needed, chosen]
+            np.multiply(piece[:needed, tap: tap + m], wx[0], out=part)
+            for k in range(1, 8):
+                np.multiply(piece[:needed, tap + k: tap + k + m], wx[k], out=scratch)
+                np.add(part, scratch, out=part)
         block = total[: t1 - t0]
         for n, chosen, wy in resampler.shifts:
             base = n - resampler.lowest  # row of the block for output t0, tap k = 0
