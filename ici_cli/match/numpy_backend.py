@@ -17,6 +17,7 @@ from ici_cli.match import MAPS, MatchParameters, MatchResult, register_backend, 
 from ici_cli.match.costs import COST_MAX, COSTS, grey
 from ici_cli.match.refine import (
     DENOISING,
+    costs_at,
     fill_holes,
     left_right_consistent,
     median_filter,
@@ -197,7 +198,7 @@ def disparities_from_volume(costs: np.ndarray, reference_grey: np.ndarray, param
     reasons[checked & ~valid] |= BIT["speckle"]
     confidence = np.clip(1.0 - best_cost.astype(np.float32) / np.maximum(runner_up, 1).astype(np.float32), 0, 1)
     confidence[~valid] = 0.0
-    score = np.take_along_axis(costs, best[:, None, :], axis=1)[:, 0, :].astype(np.float32) / COST_MAX
+    score = costs_at(costs, best).astype(np.float32) / COST_MAX
     if params.fill:
         disparity = fill_holes(disparity, valid)
         if np.isfinite(disparity).all():

@@ -11,16 +11,42 @@ import numpy as np
 from ici_cli.levels import as_uint8
 
 
+def _label_index(total: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """Flat indices (H, W) into a C-ordered volume (H, D, W) of label ``label`` (H, W) at each pixel: one index
+    array for a plain take or assignment, where take_along_axis and put_along_axis build broadcast index grids
+    on every call."""
+    h, labels, w = total.shape
+    rows = np.arange(h, dtype=np.intp)[:, None] * (labels * w) + np.arange(w, dtype=np.intp)[None, :]
+    return rows + label.astype(np.intp) * w
+
+
+def costs_at(volume: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """The volume's (H, D, W) value at label ``label`` (H, W) of each pixel."""
+    if not volume.flags.c_contiguous:  # (the padded volume of a left-right check is a view)
+        return np.take_along_axis(volume, label[:, None, :], axis=1)[:, 0, :]
+    return volume.reshape(-1)[_label_index(volume, label)]
+
+
 def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     """Lowest aggregated cost (H, W) at labels more than one away from ``best``.
 
     The best label and its two neighbours are masked in place (then restored), so one fast minimum
     over the labels does the work of a loop.
     """
-    h, labels, w = total.shape
-    index = [np.clip(best + k, 0, labels - 1)[:, None, :] for k in (-1, 0, 1)]
-    kept = [np.take_along_axis(total, i, axis=1) for i in index]
+    labels = total.shape[1]
+    neighbours = [np.clip(best + k, 0, labels - 1) for k in (-1, 0, 1)]
     high = np.iinfo(np.int16).max
+    if total.flags.c_contiguous:
+        flat, index = total.reshape(-1), [_label_index(total, label) for label in neighbours]
+        kept = [flat[i] for i in index]
+        for i in index:
+            flat[i] = high
+        out = np.min(total, axis=1)
+        for i, values in zip(index, kept):
+            flat[i] = values
+        return out
+    index = [label[:, None, :] for label in neighbours]  # a view: put_along_axis writes through it
+    kept = [np.take_along_axis(total, i, axis=1) for i in index]
     for i in index:
         np.put_along_axis(total, i, high, axis=1)
     out = np.min(total, axis=1)
@@ -33,9 +59,7 @@ def subpixel(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     """Parabola through the costs at best−1, best, best+1: fractional label (H, W) float32."""
     labels = total.shape[1]
     inner = (best > 0) & (best < labels - 1)
-    lo = np.take_along_axis(total, np.clip(best - 1, 0, labels - 1)[:, None, :], axis=1)[:, 0, :].astype(np.float32)
-    mid = np.take_along_axis(total, best[:, None, :], axis=1)[:, 0, :].astype(np.float32)
-    hi = np.take_along_axis(total, np.clip(best + 1, 0, labels - 1)[:, None, :], axis=1)[:, 0, :].astype(np.float32)
+    lo, mid, hi = (costs_at(total, np.clip(best + k, 0, labels - 1)).astype(np.float32) for k in (-1, 0, 1))
     curvature = lo - 2 * mid + hi
     with np.errstate(divide="ignore", invalid="ignore"):
         offset = np.where(inner & (curvature > 0), (lo - hi) / (2 * curvature), 0.0)
