@@ -35,23 +35,28 @@ def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     """
     labels = total.shape[1]
     neighbours = [np.clip(best + k, 0, labels - 1) for k in (-1, 0, 1)]
-    high = np.iinfo(np.int16).max
     if total.flags.c_contiguous:
         flat, index = total.reshape(-1), [_label_index(total, label) for label in neighbours]
-        kept = [flat[i] for i in index]
-        for i in index:
-            flat[i] = high
-        out = np.min(total, axis=1)
-        for i, values in zip(index, kept):
+
+        def take(i):
+            return flat[i]
+
+        def put(i, values):
             flat[i] = values
-        return out
-    index = [label[:, None, :] for label in neighbours]  # a view: put_along_axis writes through it
-    kept = [np.take_along_axis(total, i, axis=1) for i in index]
+    else:  # a view (the padded volume of a left-right check): put_along_axis writes through it
+        index = [label[:, None, :] for label in neighbours]
+
+        def take(i):
+            return np.take_along_axis(total, i, axis=1)
+
+        def put(i, values):
+            np.put_along_axis(total, i, values, axis=1)
+    kept = [take(i) for i in index]
     for i in index:
-        np.put_along_axis(total, i, high, axis=1)
+        put(i, np.iinfo(np.int16).max)
     out = np.min(total, axis=1)
     for i, values in zip(index, kept):
-        np.put_along_axis(total, i, values, axis=1)
+        put(i, values)
     return out
 
 

@@ -193,9 +193,11 @@ def _view_resampler(columns: np.ndarray, offsets: np.ndarray, width: int) -> _Vi
     return _ViewResampler(runs, shifts, int(n.min()), int(n.max()))
 
 
-def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray, rows: int) -> None:
+def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray, rows: int,
+                  clip: tuple[float, float] | None) -> None:
     """Rectify one view (T, W) into ``out`` (T, W'), a block of ``rows`` output triggers at a time: the block's
-    row pass covers the triggers its shifts read (block + spread of n + 7), so both passes stay in cache."""
+    row pass covers the triggers its shifts read (block + spread of n + 7), so both passes stay in cache.
+    ``clip``: the capture's (min, max), which the result is clipped to except where it is 0 (beyond the capture)."""
     triggers, width = source.shape
     integer = np.issubdtype(out.dtype, np.integer)
     limits = (np.iinfo(out.dtype).min, np.iinfo(out.dtype).max) if integer else None
@@ -236,6 +238,12 @@ def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray
         if integer:  # rounded and saturated as OpenCV's remap does
             np.rint(block, out=block)
             np.clip(block, limits[0], limits[1], out=block)
+        if clip is not None:
+            low, high = clip
+            if low <= 0:  # a 0 (beyond the capture) stays 0 within [low, high]
+                np.clip(block, low, high, out=block)
+            else:  # 0 marks "beyond the capture", which the clip must not lift
+                np.clip(block, low, high, out=block, where=block != 0)
         out[t0:t1] = block
 
 
@@ -268,29 +276,13 @@ def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> n
     # an integer capture that spans its type's whole range needs no clip: the resampling saturates to that range
     unclipped = (np.issubdtype(images.dtype, np.integer) and low == np.iinfo(images.dtype).min
                  and high == np.iinfo(images.dtype).max)
-    unsigned = np.issubdtype(images.dtype, np.unsignedinteger)
     width = rectification.u_virtual.size
     out = np.empty((views, triggers, width), images.dtype)
     rows = min(triggers, max(1, RECTIFY_BLOCK_PIXELS // max(width, 1)))
 
     def one(i: int) -> None:
         resampler = _view_resampler(rectification.columns[i], rectification.offsets[i], capture_width)
-        _rectify_view(images[i], resampler, out[i], rows)
-        if unclipped:
-            return
-        view = out[i]
-        if low <= 0:  # the same clip in one pass: a 0 (outside the capture) stays 0
-            if unsigned:
-                np.minimum(view, high, out=view)
-            else:
-                np.clip(view, low, high, out=view)
-            return
-        # 0 marks "outside the capture", which the clip must not lift; a block at a time keeps the mask small
-        inside = np.empty((rows, width), bool)
-        for start in range(0, triggers, rows):
-            block = view[start: start + rows]
-            np.not_equal(block, 0, out=inside[: len(block)])
-            np.clip(block, low, high, out=block, where=inside[: len(block)])
+        _rectify_view(images[i], resampler, out[i], rows, None if unclipped else (low, high))
 
     with ThreadPoolExecutor(worker_threads()) as pool:
         list(pool.map(one, range(views)))
