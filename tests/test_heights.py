@@ -119,9 +119,10 @@ def test_a_transport_along_the_sensor_rows_is_refused_in_one_line():
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
 def test_rectifying_in_blocks_of_triggers_is_rectifying_in_one_piece(rig, monkeypatch, dtype):
-    """`ici rectify` remaps a long capture a block of triggers at a time (its maps stay small): the same stack,
-    value for value, as one remap of the whole capture, whatever the block (here 13 triggers), and a sample
-    beyond the capture stays 0 (no data) while Lanczos's ringing is clipped to the capture's range."""
+    """`ici rectify` resamples a long capture a block of triggers at a time (both passes in cache): the same stack,
+    value for value, as one block of the whole capture, whatever the block (here 13 triggers asked for, which
+    the rectification raises to 4 × the rows a block's shifts and taps add, ~30), and a sample beyond the capture
+    stays 0 (no data) while Lanczos's ringing is clipped to the capture's range."""
     import ici_cli.rectify.linescan as linescan
 
     camera, rect = rig

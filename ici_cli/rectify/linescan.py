@@ -282,7 +282,11 @@ def rectify_stack(images: np.ndarray, rectification: LineScanRectification) -> n
 
     def one(i: int) -> None:
         resampler = _view_resampler(rectification.columns[i], rectification.offsets[i], capture_width)
-        _rectify_view(images[i], resampler, out[i], rows, None if unclipped else (low, high))
+        # a block's row pass also covers the spread of the whole-trigger shifts and the taps: at least 4 × that
+        # many rows keep the extra rows under a quarter (a wide, skewed sensor's shifts spread over more triggers)
+        extra = resampler.highest - resampler.lowest + 7
+        _rectify_view(images[i], resampler, out[i], min(triggers, max(rows, 4 * extra)),
+                      None if unclipped else (low, high))
 
     with ThreadPoolExecutor(worker_threads()) as pool:
         list(pool.map(one, range(views)))
