@@ -193,6 +193,15 @@ def _view_resampler(columns: np.ndarray, offsets: np.ndarray, width: int) -> _Vi
     return _ViewResampler(runs, shifts, int(n.min()), int(n.max()))
 
 
+def _eight_taps(tap, weights: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> np.ndarray:
+    """``out`` = Σ_k tap(k) · weights[k] over the 8 taps, summed in that order (``scratch``: ``out``'s shape)."""
+    np.multiply(tap(0), weights[0], out=out)
+    for k in range(1, 8):
+        np.multiply(tap(k), weights[k], out=scratch)
+        np.add(out, scratch, out=out)
+    return out
+
+
 def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray, rows: int,
                   clip: tuple[float, float] | None) -> None:
     """Rectify one view (T, W) into ``out`` (T, W'), a block of ``rows`` output triggers at a time: the block's
@@ -204,9 +213,8 @@ def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray
     span = rows + resampler.highest - resampler.lowest + 7
     piece = np.zeros((span, width + 2 * PAD_COLUMNS), np.float32)
     resampled = np.empty((span, out.shape[1]), np.float32)
-    products = np.empty_like(resampled)
+    scratch = np.empty_like(resampled)  # each pass's products before they are summed
     total = np.empty((rows, out.shape[1]), np.float32)
-    term = np.empty_like(total)
     for t0 in range(0, triggers, rows):
         t1 = min(triggers, t0 + rows)
         first = t0 + resampler.lowest - 3  # the capture trigger in the row-resampled block's row 0
@@ -217,24 +225,18 @@ def _rectify_view(source: np.ndarray, resampler: _ViewResampler, out: np.ndarray
             piece[a - first: b - first, PAD_COLUMNS: PAD_COLUMNS + width] = source[a:b]
         for chosen, tap, wx in resampler.runs:
             m = chosen.stop - chosen.start
-            part, scratch = resampled[:needed, chosen], products[:needed, chosen]
-            np.multiply(piece[:needed, tap: tap + m], wx[0], out=part)
-            for k in range(1, 8):
-                np.multiply(piece[:needed, tap + k: tap + k + m], wx[k], out=scratch)
-                np.add(part, scratch, out=part)
+            _eight_taps(lambda k: piece[:needed, tap + k: tap + k + m], wx, resampled[:needed, chosen],
+                        scratch[:needed, chosen])
         block = total[: t1 - t0]
         for n, chosen, wy in resampler.shifts:
             base = n - resampler.lowest  # row of the block for output t0, tap k = 0
             if isinstance(chosen, slice):
-                np.multiply(resampled[base: base + t1 - t0, chosen], wy[0], out=block[:, chosen])
-                for k in range(1, 8):
-                    np.multiply(resampled[base + k: base + k + t1 - t0, chosen], wy[k], out=term[: t1 - t0, chosen])
-                    np.add(block[:, chosen], term[: t1 - t0, chosen], out=block[:, chosen])
-            else:
-                sums = resampled[base: base + t1 - t0][:, chosen] * wy[0]
-                for k in range(1, 8):
-                    sums += resampled[base + k: base + k + t1 - t0][:, chosen] * wy[k]
-                block[:, chosen] = sums
+                _eight_taps(lambda k: resampled[base + k: base + k + t1 - t0, chosen], wy, block[:, chosen],
+                            scratch[: t1 - t0, chosen])
+            else:  # columns apart (a fancy index copies: the sums go to their own arrays)
+                sums = np.empty((t1 - t0, chosen.size), np.float32)
+                block[:, chosen] = _eight_taps(lambda k: resampled[base + k: base + k + t1 - t0][:, chosen], wy,
+                                               sums, np.empty_like(sums))
         if integer:  # rounded and saturated as OpenCV's remap does
             np.rint(block, out=block)
             np.clip(block, limits[0], limits[1], out=block)
