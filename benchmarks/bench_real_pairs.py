@@ -27,6 +27,7 @@ PAIRS_2014 = [("Motorcycle", "im1.png"), ("Motorcycle", "im1E.png"), ("Piano", "
 
 def real_pairs() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]]:
     """(name, left, right, GT disparity px (NaN unknown), non-occluded mask, largest disparity) of every pair."""
+    from ici_cli.evaluate import scored_pixels
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
 
@@ -38,7 +39,7 @@ def real_pairs() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarr
         truth = read_map(folder / "groundtruth.png", format="middlebury", scale=scale)
         labels = int((folder / "info.txt").read_text().split()[1])
         pairs.append((scene, read_image(folder / "imL.png"), read_image(folder / "imR.png"), truth,
-                      read_image(folder / "nonocc.png", grayscale=True) > 0, labels - 1))
+                      scored_pixels(read_image(folder / "nonocc.png", grayscale=True)), labels - 1))
     for scene, right in PAIRS_2014:
         folder = DATA / "middlebury_2014" / scene
         if not folder.is_dir():
@@ -47,8 +48,8 @@ def real_pairs() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarr
         ndisp = int(next(line for line in (folder / "calib.txt").read_text().splitlines()
                          if line.startswith("ndisp")).split("=")[1])
         pairs.append((f"{scene} im0/{right[:-4]}", read_image(folder / "im0.png"), read_image(folder / right),
-                      np.where(np.isfinite(truth), truth, np.nan), read_image(folder / "mask0nocc.png",
-                                                                               grayscale=True) == 255, ndisp - 1))
+                      np.where(np.isfinite(truth), truth, np.nan),
+                      scored_pixels(read_image(folder / "mask0nocc.png", grayscale=True)), ndisp - 1))
     return pairs
 
 

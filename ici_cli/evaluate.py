@@ -33,6 +33,23 @@ def region_scores(disparity: np.ndarray, truth: np.ndarray, region: np.ndarray,
     return out
 
 
+def scored_pixels(mask: np.ndarray) -> np.ndarray:
+    """The pixels (H, W) bool an evaluation mask image (H, W) scores: its white ones, those at its largest
+    value (255 in an 8-bit mask, 1 in a 0/1 mask).
+
+    Middlebury's masks are three-level: MiddEval3 ``mask0nocc.png`` is 255 where the pixel is visible in both
+    views, 128 where the other view does not see it and 0 without ground truth; v2's ``disc.png`` is 255 near
+    depth discontinuities and 128 where occluded. Scoring every non-zero pixel took the occluded ones in too
+    (Motorcycle: 360 593 pixels instead of the 319 078 non-occluded ones, bad-1 13.2 % instead of 7.9 %).
+    Raises ValueError for a mask without a non-zero pixel.
+    """
+    mask = np.asarray(mask)
+    top = mask.max(initial=0)
+    if top <= 0:
+        raise ValueError("the mask has no white pixel: nothing to score")
+    return mask == top
+
+
 def evaluate(disparity: np.ndarray, truth: np.ndarray, *, mask: np.ndarray | None = None,
              thresholds=DEFAULT_THRESHOLDS) -> dict:
     """Scores on the mask (when given) and on all pixels with ground truth.

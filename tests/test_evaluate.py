@@ -90,3 +90,37 @@ def test_middlebury_accuracy(tmp_path, scene):
     assert result.exit_code == 0, result.output
     bad = json.loads(result.output)["scores"]["mask"]["bad_1"]["dense_percent"]
     assert bad <= bound
+
+
+def test_a_mask_scores_its_white_pixels_only():
+    """Middlebury's masks are three-level (MiddEval3 mask0nocc.png: 255 non-occluded, 128 occluded, 0 no ground
+    truth; the 2014 PROVENANCE.md here): the grey occluded pixels are not scored, a 0/1 mask scores its ones."""
+    from ici_cli.evaluate import scored_pixels
+
+    three = np.array([[0, 128, 255], [255, 128, 0]], np.uint8)
+    assert scored_pixels(three).tolist() == [[False, False, True], [True, False, False]]
+    assert scored_pixels(np.array([[0, 1], [1, 0]], np.uint8)).tolist() == [[False, True], [True, False]]
+    with pytest.raises(ValueError, match="no white pixel"):
+        scored_pixels(np.zeros((2, 2), np.uint8))
+
+
+def test_evaluate_with_a_black_mask_says_which_file(tmp_path):
+    write_map(tmp_path / "d.tif", np.ones((4, 4), np.float32))
+    write_map(tmp_path / "gt.tif", np.ones((4, 4), np.float32))
+    write_image(tmp_path / "mask.png", np.zeros((4, 4), np.uint8))
+    result = CliRunner().invoke(cli, ["evaluate", str(tmp_path / "d.tif"), str(tmp_path / "gt.tif"),
+                                      "--mask", str(tmp_path / "mask.png")])
+    assert result.exit_code == 2 and "mask.png" in result.output and "no white pixel" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+@pytest.mark.shared_data
+def test_evaluate_scores_the_non_occluded_pixels_of_a_middlebury_2014_mask(tmp_path):
+    """`ici evaluate --mask mask0nocc.png` scores the 319 078 non-occluded pixels of Motorcycle (the count in
+    ../shared/data/middlebury_2014/PROVENANCE.md), not the 360 593 with ground truth."""
+    folder = shared_dataset("middlebury_2014") / "Motorcycle"
+    result = CliRunner().invoke(cli, ["--json", "evaluate", str(folder / "disp0.pfm"), str(folder / "disp0.pfm"),
+                                      "--mask", str(folder / "mask0nocc.png")])
+    assert result.exit_code == 0, result.output
+    scores = json.loads(result.output)["scores"]
+    assert scores["mask"]["pixels"] == 319078 and scores["all"]["pixels"] == 360593

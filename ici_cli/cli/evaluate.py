@@ -18,7 +18,8 @@ from ici_cli.cli.common import ListOf, emit
               help="Format of GT (default: by suffix; a PNG is KITTI when 16-bit and no --scale is given).")
 @click.option("--scale", type=float, default=None, help="GT PNG value per px of disparity (Middlebury: see info.txt).")
 @click.option("--mask", type=click.Path(dir_okay=False), default=None,
-              help="Evaluation mask image: pixels > 0 are scored (e.g. Middlebury nonocc.png).")
+              help="Evaluation mask image: its white pixels are scored (Middlebury nonocc.png, mask0nocc.png; "
+                   "their grey 128, occluded pixels, is not).")
 @click.option("--threshold", "thresholds", type=ListOf(float), default="0.5,1,2,4",
               help="Error thresholds in px for bad-T, comma-separated.")
 @click.option("--border", type=int, default=0, help="Leave out this many px at each image border.")
@@ -37,7 +38,7 @@ def evaluate(ctx, disparity, truth, disparity_format, gt_format, scale, mask, th
     import numpy as np
 
     from ici_cli.errors import InputError
-    from ici_cli.evaluate import evaluate as score
+    from ici_cli.evaluate import evaluate as score, scored_pixels
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
 
@@ -45,7 +46,10 @@ def evaluate(ctx, disparity, truth, disparity_format, gt_format, scale, mask, th
     truth_map = read_map(truth, format=gt_format, scale=scale)
     region = None
     if mask is not None:
-        region = read_image(mask, grayscale=True) > 0
+        try:
+            region = scored_pixels(read_image(mask, grayscale=True))
+        except ValueError as exc:
+            raise InputError(str(exc), path=mask) from exc
     if border > 0:
         keep = np.zeros(truth_map.shape, bool)
         keep[border:-border, border:-border] = True
