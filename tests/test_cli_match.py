@@ -129,3 +129,18 @@ def test_stack_where_an_image_is_expected(pair):
 def test_glob_without_match_has_its_own_exit_code(tmp_path):
     result = run("match", "--views", str(tmp_path / "*.png"), "-o", tmp_path / "out")
     assert result.exit_code == 3 and "matched no file" in result.output
+
+
+def test_swapped_views_or_a_cut_range_are_pointed_out(pair):
+    """Matches that pile up at an end of the range say so, naming the files: the views given in the wrong order
+    (the true disparity, 7 px, becomes −7: below the range) and a range that stops short of the scene (5 px)."""
+    right_first = run("match", pair / "right.png", pair / "left.png", "-o", pair / "swapped", "--max-disparity", 31)
+    assert right_first.exit_code == 0, right_first.output
+    assert "smallest disparity searched (0 px) and" in right_first.output
+    assert "are the two views swapped" in right_first.output
+    assert "right.png, " in right_first.output
+    short = run("match", pair / "left.png", pair / "right.png", "-o", pair / "short", "--max-disparity", 5)
+    assert short.exit_code == 0, short.output
+    assert "largest disparity searched (5 px)" in short.output
+    right = run("match", pair / "left.png", pair / "right.png", "-o", pair / "right", "--max-disparity", 31)
+    assert right.exit_code == 0 and "WARNING" not in right.output, right.output

@@ -435,3 +435,16 @@ def test_a_match_stopped_by_sigterm_leaves_no_shared_memory_behind(sample_stack,
     assert not list(shared.SHARED_FOLDER.glob(pattern))
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".m")]
     assert os.path.exists(sample_stack)
+
+
+def test_heights_clamped_at_an_end_of_their_range_are_pointed_out(tmp_path, sample_stack):
+    """The sample's stage lies at 0 mm: searched from 0.5 mm up, its heights are clamped at 0.5 mm, and the
+    command says which value of --height-range-mm to change; searched from −0.5 mm, nothing is said."""
+    def match(heights, name):
+        result = CliRunner().invoke(cli, ["match", "--views", str(sample_stack), "--vertical", "--height-range-mm",
+                                          heights, "-o", str(tmp_path / name)])
+        assert result.exit_code == 0, result.output
+        return result.output
+
+    assert "lowest height searched (0.5 mm), clamped there" in match("0.5,3", "high")
+    assert "WARNING" not in match("-0.5,3", "whole")

@@ -8,12 +8,15 @@ evidence), confidence.tif (0..1), disparity.png (preview) and manifest.json.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
 from ici_cli.cli.common import dataclass_options, emit, overwrite_option, run_into_folder
 from ici_cli.match import MatchParameters  # the command's options come from it (NumPy loads with `ici match`)
+
+log = logging.getLogger("ici_cli")
 
 HELP = {
     "min_disparity": "Smallest disparity in px (x_right = x_left − d; negative allowed).",
@@ -237,6 +240,11 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                     result = match_views(reference_view, others, geometry.baselines, params, transpose=vertical)
                 except ValueError as exc:
                     raise InputError(str(exc), path=views) from exc
+        heights = parameters.get("height_range_mm")
+        if heights is not None:  # the heights at the range's smallest and largest disparity
+            heights = sorted(heights, reverse=bool(sum(geometry.height_per_disparity_mm) < 0))
+        _warn_if_out_of_range(result, params, inputs=f"{left}, {right}" if views is None else str(views),
+                              heights=heights)
         with manifest.stage("write"):
             results = _write_result(out, result)
         if views is None:  # `ici fuse` reads the reference image from here (its texture evidence)
@@ -255,6 +263,38 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                  + (f"{results['cost']} cost, " if results.get("cost") else "")
                  + f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
+
+
+def _warn_if_out_of_range(result, params, *, inputs: str, heights) -> None:
+    """A warning when many pixels lie at one end of the range searched: the scene's disparities lie beyond it, or
+    the two views are swapped (which makes them negative). ``heights``: (height at the smallest disparity, at
+    the largest) in mm for a line-scan stack matched in heights, else None."""
+    from ici_cli.match.validity import SUSPECT_END_SHARE, SUSPECT_VALID_SHARE, range_end_shares
+
+    valid = float(result.valid.mean())
+    low, high = range_end_shares(result.disparity, params.min_disparity, params.max_disparity, params.disparity_step)
+    # a pair's far background (the sky, a distant wall) lies at disparity 0 and rightly piles up there when the
+    # range starts at 0: there only a low share of valid pixels (the left-right check failing) says "swapped"
+    far_background = heights is None and params.min_disparity <= 0 and valid >= SUSPECT_VALID_SHARE
+    share, end = max((0.0 if far_background else low, "low"), (high, "high"))
+    if share <= SUSPECT_END_SHARE:
+        return
+    start = f"{inputs}: {100 * share:.0f} % of the pixels lie at the "
+    if heights is not None:
+        height = heights[0] if end == "low" else heights[1]
+        if height == min(heights):
+            log.warning(start + f"lowest height searched ({height:g} mm), clamped there: parts of the scene may lie "
+                                "below it; lower the first value of --height-range-mm")
+        else:
+            log.warning(start + f"highest height searched ({height:g} mm), clamped there: parts of the scene may lie "
+                                "above it; raise the second value of --height-range-mm")
+    elif end == "low":
+        log.warning(start + f"smallest disparity searched ({params.min_disparity:g} px) and {100 * valid:.0f} % are "
+                            "valid: are the two views swapped (the reference must be the left, or the upper with "
+                            "--vertical), or do disparities go below --min-disparity?")
+    else:
+        log.warning(start + f"largest disparity searched ({params.max_disparity:g} px): nearer parts of the scene "
+                            "may need a larger --max-disparity")
 
 
 def _read_masks(mask_left, mask_right, shape):

@@ -170,6 +170,30 @@ def summary(codes: np.ndarray) -> dict[str, float]:
     return out
 
 
+#: a match looks like the wrong range or swapped views when more than this share of its pixels lie at one end of
+#: the range searched (the Middlebury pairs with their ranges: at most 5 %; Motorcycle's views swapped: 68 % at
+#: 0 px, its range cut to 0 … 40 px where half the scene lies beyond: 19 % at 40 px). A line-scan stack's heights
+#: at an end of their range are clamped there (a stage at the lowest height searched has half its pixels clamped
+#: and its level biased up)
+SUSPECT_END_SHARE = 0.1
+#: … except at a pair's disparity 0, where a far background rightly lies, unless fewer than this share of the
+#: pixels are valid (those pairs: 64–96 %; swapped 15 %)
+SUSPECT_VALID_SHARE = 0.6
+
+
+def range_end_shares(disparity: np.ndarray, low: float, high: float, step: float) -> tuple[float, float]:
+    """Shares of the pixels with a disparity (finite) that lie within half a label (``step`` px) of the smallest
+    (``low``) and of the largest (``high``) disparity searched: where the true disparities lie beyond an end of
+    the range (too narrow a range, or the views swapped, which makes them negative), the matches pile up there.
+    """
+    d = np.asarray(disparity, np.float32)
+    finite = np.isfinite(d)
+    count = max(int(finite.sum()), 1)
+    half = np.float32(0.5 * step)
+    return (int((finite & (d <= np.float32(low) + half)).sum()) / count,
+            int((finite & (d >= np.float32(high) - half)).sum()) / count)
+
+
 def legend() -> dict[str, str]:
     """Bit → "name: meaning", for the TIFF's metadata and the docs."""
     return {str(bit): f"{name}: {meaning}" for bit, (name, meaning, _) in VALIDITY_BITS.items()}
