@@ -114,3 +114,39 @@ def test_a_belt_running_towards_minus_v(tmp_path):
     for coin in objects["coins"]:
         thickness = regions[f"coin_{coin['name']}"]["median_um"] - regions[f"stage_{coin['name']}"]["median_um"]
         assert abs(thickness / 1000 / coin["thickness_mm"] - 1) <= 0.01, coin["name"]
+
+
+@pytest.mark.slow
+def test_views_that_differ_in_exposure_and_lighting(chain, tmp_path):
+    """Each sensor row of a multi-line-scan camera sees the part under its own angle, so with directional light
+    its views differ in brightness: here every view of the sample capture gets its own gain (0.6 … 1.4), offset
+    (±15 grey levels), tone curve (γ 0.7 … 1.4) and a vignetting of up to 30 % centred elsewhere across the belt.
+    The chain keeps its targets: steps within 10 µm RMS and coins within 1 % (objects.json; Blaschitz et al.)."""
+    import tifffile
+
+    work, _, objects = chain
+    pages = tifffile.imread(S / "capture.tif").astype(np.float64)  # (views, triggers, width)
+    n, _, width = pages.shape
+    order = np.random.default_rng(1).permutation(n)  # the changes in no particular order of the rows
+    x = np.linspace(-1.0, 1.0, width)
+    for k in range(n):
+        gain, offset, gamma = (np.linspace(0.6, 1.4, n)[order[k]], np.linspace(-15, 15, n)[order[-1 - k]],
+                               np.linspace(0.7, 1.4, n)[k])
+        centre = -0.3 + 0.6 * order[k] / (n - 1)
+        shading = 1.0 - 0.3 * ((x - centre) / (1.0 + abs(centre))) ** 2
+        pages[k] = 255.0 * (np.clip(pages[k] * gain + offset, 0, 255) / 255.0) ** gamma * shading[None, :]
+    folder = tmp_path / "lit"
+    folder.mkdir()
+    tifffile.imwrite(folder / "capture.tif", np.clip(np.round(pages), 0, 255).astype(np.uint8))
+    (folder / "capture.json").write_text((S / "capture.json").read_text())
+    run("rectify", folder / "capture.tif", "--calib", work / "calib.json", "-o", tmp_path / "r")
+    run("match", "--views", tmp_path / "r" / "rectified.tif", "--vertical", "--height-range-mm", "-0.5,3", "-o",
+        tmp_path / "m")
+    run("export-pointcloud", tmp_path / "m", "--calib", work / "calib.json", "--stack",
+        tmp_path / "r" / "rectified.tif", "-o", tmp_path / "p")
+    regions = _measure(tmp_path / "p" / "height_map.tif", objects)
+    errors = [regions[f"step_{s['height_mm']}"]["median_um"] - 1000 * s["height_mm"] for s in objects["steps"]]
+    assert np.sqrt(np.mean(np.square(errors))) <= 10.0
+    for coin in objects["coins"]:
+        thickness = regions[f"coin_{coin['name']}"]["median_um"] - regions[f"stage_{coin['name']}"]["median_um"]
+        assert abs(thickness / 1000 / coin["thickness_mm"] - 1) <= 0.01, coin["name"]
