@@ -1,5 +1,6 @@
 """One long capture across processes: `ici match` of a 20 000-trigger stack with one strip worker against two
-(its strips of at most 2500 triggers, the default, are tasks of a process pool), the maps compared bit for bit; beside it, two
+(its strips of at most 2500 triggers, the default, are tasks of a process pool; the one worker single-threaded, as
+the workers are, and as a lone command runs it, with two cost threads), the maps compared bit for bit; beside it, two
 independent single-threaded matches of one strip run alone and at once, which shows what two processes on this
 machine's two cores cost each other (memory bandwidth and caches shared).
 
@@ -55,19 +56,25 @@ def main() -> None:
         calibrate(work / "calib.json")
         _timed("rectify", _long_capture(work / "long", 20000), "--calib", work / "calib.json", "-o", work / "r")
         stack = work / "r" / "rectified.tif"
-        rows, best = [], {}
-        for workers in (1, 2):
-            times, strip_s = [], []
-            for repeat in range(args.repeats):
-                out = work / f"m{workers}_{repeat}"
+        # the unit a scale-out counts in is a single-threaded worker (as `ici run`'s and Dask's workers are);
+        # "1 worker" is also measured as a lone `ici match --workers 1` runs, its strips in its own process with
+        # two cost threads. Runs taken in turn, so that the machine's drift falls on every kind alike.
+        kinds = {"1, one thread": (1, {"ICI_THREADS": "1"}), "1": (1, None), "2": (2, None)}
+        times = {kind: [] for kind in kinds}
+        strip_s = {kind: [] for kind in kinds}
+        for repeat in range(args.repeats):
+            for k, (kind, (workers, env)) in enumerate(kinds.items()):
+                out = work / f"m{k}_{repeat}"
                 start = time.perf_counter()
-                _wait(_match(stack, out, workers))
-                times.append(time.perf_counter() - start)
-                strip_s.append(_strip_seconds(out))
-            best[workers] = min(times)
-            rows.append([f"{workers}", f"{min(times):.1f}", f"{np.median(times):.1f}", f"{np.median(strip_s):.1f}"])
-        same = all(np.array_equal(tifffile.imread(work / "m1_0" / name), tifffile.imread(work / "m2_0" / name),
-                                  equal_nan=True) for name in ("disparity.tif", "confidence.tif", "validity.tif"))
+                _wait(_match(stack, out, workers, env))
+                times[kind].append(time.perf_counter() - start)
+                strip_s[kind].append(_strip_seconds(out))
+        best = {kind: min(times[kind]) for kind in kinds}
+        rows = [[kind, f"{best[kind]:.1f}", f"{np.median(times[kind]):.1f}", f"{np.median(strip_s[kind]):.1f}"]
+                for kind in kinds]
+        same = all(np.array_equal(tifffile.imread(work / f"m{k}_0" / name), tifffile.imread(work / "m2_0" / name),
+                                  equal_nan=True) for k in (0, 1)
+                   for name in ("disparity.tif", "confidence.tif", "validity.tif"))
 
         # one 5000-trigger strip, single-threaded: alone, then two at once in separate processes
         pages = tifffile.imread(stack)
@@ -86,7 +93,8 @@ def main() -> None:
     print("ici match of a 20 000-trigger capture (9 views × 421 px, heights −0.5 … 3.0 mm, coarse to fine), 8 strips "
           f"of at most 2500 triggers; whole command wall clock, {args.repeats} runs\n")
     print(table(["strip workers", "best s", "median s", "matcher's own time summed over strips, s"], rows))
-    print(f"\n- 2 workers / 1 worker: {best[1] / best[2]:.2f}× (goal ≥ 1.7×); maps identical bit for bit: "
+    print(f"\n- 2 single-thread workers / 1 single-thread worker: {best['1, one thread'] / best['2']:.2f}× (goal ≥ "
+          f"1.7×); / 1 worker with two cost threads: {best['1'] / best['2']:.2f}×; maps identical bit for bit: "
           f"{'yes' if same else 'NO'}")
     print(f"- one 5000-trigger strip, one thread: {np.median(alone):.2f} s alone, {np.median(together):.2f} s each "
           f"when two run at once in separate processes ({np.median(together) / np.median(alone):.2f}× slower)")
