@@ -90,14 +90,69 @@ def main() -> None:
             for process in pair:
                 _wait(process)
             together += [_strip_seconds(work / f"t{repeat}{k}") for k in (0, 1)]
+        dask_lines = _on_dask(work, args.repeats, work / "m2_0")
     print("ici match of a 20 000-trigger capture (9 views × 421 px, heights −0.5 … 3.0 mm, coarse to fine), 8 strips "
           f"of at most 2500 triggers; whole command wall clock, {args.repeats} runs\n")
     print(table(["strip workers", "best s", "median s", "matcher's own time summed over strips, s"], rows))
-    print(f"\n- 2 single-thread workers / 1 single-thread worker: {best['1, one thread'] / best['2']:.2f}× (goal ≥ "
-          f"1.7×); / 1 worker with two cost threads: {best['1'] / best['2']:.2f}×; maps identical bit for bit: "
+    median = {kind: float(np.median(times[kind])) for kind in kinds}
+    print(f"\n- 2 single-thread workers / 1 single-thread worker: {best['1, one thread'] / best['2']:.2f}× best, "
+          f"{median['1, one thread'] / median['2']:.2f}× median (goal ≥ 1.7×); / 1 worker with two cost threads: "
+          f"{best['1'] / best['2']:.2f}× best, {median['1'] / median['2']:.2f}× median; maps identical bit for bit: "
           f"{'yes' if same else 'NO'}")
     print(f"- one 5000-trigger strip, one thread: {np.median(alone):.2f} s alone, {np.median(together):.2f} s each "
           f"when two run at once in separate processes ({np.median(together) / np.median(alone):.2f}× slower)")
+
+    print("\n" + dask_lines)
+
+
+PIPELINE = """
+[pipeline]
+steps = ["rectify", "match"]
+calib = "{calib}"
+
+[match]
+height-range-mm = [-0.5, 3.0]
+"""
+
+
+def _on_dask(work: Path, repeats: int, reference: Path) -> str:
+    """`ici run --executor dask` of the one 20 000-trigger capture on a local cluster of 1 and of 2 single-threaded
+    workers, whose match hands its strips to the cluster: the match step's seconds and the capture's, runs taken
+    in turn; the maps against `ici match`'s own (``reference``) bit for bit."""
+    import importlib.util
+
+    import tifffile
+
+    if importlib.util.find_spec("distributed") is None:
+        return "Dask: skipped, Dask distributed is not installed (pip install -e '.[dask]')"
+    (work / "pipeline.toml").write_text(PIPELINE.format(calib=work / "calib.json"))
+    times = {1: [], 2: []}
+    for repeat in range(repeats):
+        for workers in (1, 2):
+            ws = work / f"ws{workers}_{repeat}"
+            start = time.perf_counter()
+            done = subprocess.run([ICI, "--json", "run", str(work / "pipeline.toml"), str(work / "long"), "-o", str(ws),
+                                   "--executor", "dask", "--workers", str(workers)], capture_output=True, text=True)
+            seconds = time.perf_counter() - start
+            if done.returncode != 0:
+                raise RuntimeError(done.stderr)
+            record = next(json.loads(line) for line in done.stdout.splitlines() if '"capture"' in line)
+            times[workers].append((seconds, record["steps"]["match"]))
+    same = all(np.array_equal(tifffile.imread(work / f"ws{w}_0" / "long" / "match" / name),
+                              tifffile.imread(reference / name), equal_nan=True)
+               for w in (1, 2) for name in ("disparity.tif", "confidence.tif", "validity.tif"))
+    rows = [[f"{w}", f"{min(t[1] for t in times[w]):.1f}", f"{np.median([t[1] for t in times[w]]):.1f}",
+             f"{min(t[0] for t in times[w]):.1f}"] for w in (1, 2)]
+    best = {w: min(t[1] for t in times[w]) for w in (1, 2)}
+    median = {w: float(np.median([t[1] for t in times[w]])) for w in (1, 2)}
+    return ("One long capture across the workers of a Dask cluster: `ici run --executor dask` of the 20 000-trigger "
+            "capture (rectify → match) on a local cluster of single-threaded workers, the match's 8 strips tasks of "
+            f"the cluster; {repeats} runs of each, taken in turn\n\n"
+            + table(["Dask workers", "match step, best s", "match step, median s", "whole run (start-up, rectify), "
+                     "best s"], rows)
+            + f"\n\n- match step, 2 workers / 1 worker: {best[1] / best[2]:.2f}× best, {median[1] / median[2]:.2f}× "
+            f"median (goal ≥ 1.7×); maps identical bit "
+            f"for bit to `ici match`'s: {'yes' if same else 'NO'}")
 
 
 if __name__ == "__main__":

@@ -236,3 +236,28 @@ def test_the_shipped_dask_config_unsets_malloc_trimming_for_workers_started_by_h
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ, "DASK_CONFIG": str(REPO / "scripts" / "dask")}, check=True).stdout
     assert out.split() == ["None", "False"]
+
+
+def test_a_long_capture_is_matched_on_every_dask_worker(tmp_path, small_ici):
+    """A capture longer than one of the matcher's strips: with the Dask executor its strips are tasks of the
+    cluster, matched on its workers and stitched into the same maps, bit for bit, as the serial executor's."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import Client, LocalCluster, get_task_stream
+
+    pipeline = _batch(tmp_path, small_ici, names=("long",))
+    pipeline.write_text(pipeline.read_text() + "strip-length = 300\n")  # the sample's triggers in 5 strips
+    serial = run("run", pipeline, tmp_path / "captures" / "long", "-o", tmp_path / "ws_serial")
+    assert serial.exit_code == 0, serial.output
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=50) as cluster, Client(cluster) as client:
+        with get_task_stream(client) as stream:
+            result = run("run", pipeline, tmp_path / "captures" / "long", "-o", tmp_path / "ws_dask", "--executor",
+                         "dask", "--scheduler", cluster.scheduler_address)
+        assert result.exit_code == 0, result.output
+    strips = [t for t in stream.data if str(t["key"]).startswith("_match_strip")]
+    manifest = json.loads((tmp_path / "ws_dask" / "long" / "match" / "manifest.json").read_text())
+    assert len(strips) == manifest["results"]["strips"] >= 4
+    assert len({t["worker"] for t in strips}) == 2  # both workers matched strips of the one capture
+    for name in ("disparity.tif", "confidence.tif", "validity.tif"):
+        assert _digest(tmp_path / "ws_dask" / "long" / "match" / name) == \
+            _digest(tmp_path / "ws_serial" / "long" / "match" / name), name

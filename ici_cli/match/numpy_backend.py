@@ -6,6 +6,8 @@ rows of context on each side; rows are taken from the strip in whose interior th
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import logging
 import time
@@ -411,6 +413,23 @@ def _strip_worker() -> None:
 
 _STRIP_POOLS: dict = {}
 
+#: who matches the strips of a match that has several: None, this process's own pool of strip workers (or this
+#: process alone, with one worker); else a function (strip function, tasks) -> the strips' results in the tasks'
+#: order, e.g. a Dask cluster's workers (``strips_run_by``)
+_STRIP_RUNNER: contextvars.ContextVar = contextvars.ContextVar("strip_runner", default=None)
+
+
+@contextlib.contextmanager
+def strips_run_by(runner):
+    """Within this block, the strips of every match in this thread that has more than one are handed to
+    ``runner(function, tasks)``, which returns (or yields) ``function(task)`` for every task in order. Each task
+    carries its strip of the images; the result is the same bit for bit as matched here."""
+    token = _STRIP_RUNNER.set(runner)
+    try:
+        yield
+    finally:
+        _STRIP_RUNNER.reset(token)
+
 
 def strip_pool(workers: int):
     """The pool of ``workers`` strip worker processes, started on first use and kept for the process's later
@@ -664,7 +683,12 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
                        if codes else None) for start, stop, keep_start, keep_stop in strips]
     timings: dict = {}
     workers = strip_workers(params, len(strips))
-    if workers > 1:
+    runner = _STRIP_RUNNER.get()
+    if runner is not None and len(strips) > 1:
+        for task in tasks:
+            _give_parts(task, reference, others, masks)
+        out = _stitched(runner(_match_strip, tasks), 0 if transposed else axis, length, timings)
+    elif workers > 1:
         from ici_cli.match import shared
 
         # each strip is a task for a process of its own (one thread each): NumPy's many small passes gain 1.25×

@@ -6,7 +6,8 @@ it completes. A task is (pipeline, capture, workspace, force); the record is ``p
   cost threads), so N workers use N cores without oversubscription;
 * ``dask``: Dask distributed (``pip install -e '.[dask]'``): an existing scheduler (address or scheduler
   file) or a local cluster of N single-threaded worker processes. Workers need the same ``ici`` and must
-  see the captures and the workspace at the same paths (a shared file system).
+  see the captures and the workspace at the same paths (a shared file system). A capture longer than one of
+  the matcher's strips has its strips matched as tasks of the cluster, on every worker.
 
 Every worker writes its outputs atomically and returns paths; only the parent prints.
 """
@@ -38,6 +39,34 @@ def _run(task) -> dict:
     keep_freed_memory()
     pipeline, capture, workspace, force = task
     return process_capture(pipeline, capture, workspace, force=force)
+
+
+#: a strip of a long capture goes before the captures still waiting: the worker whose capture waits for its
+#: strips takes them first, instead of starting (and holding in memory) one more capture
+STRIP_PRIORITY = 10
+
+
+def _run_on_cluster(task) -> dict:
+    """A capture in a Dask worker: the strips of its match (a capture longer than one strip) become tasks of the
+    cluster, so that one long capture is matched on every worker and stitched here, the same maps bit for bit as
+    in one process."""
+    from ici_cli.match.numpy_backend import strips_run_by
+
+    def on_the_cluster(function, tasks):
+        from distributed import get_client, rejoin, secede
+
+        client = get_client()
+        futures = client.map(function, tasks, pure=False, priority=STRIP_PRIORITY)
+        secede()  # while this capture waits, its worker's thread takes strips too (its own or another's)
+        try:
+            for future in futures:
+                yield future.result()
+                future.release()
+        finally:
+            rejoin()
+
+    with strips_run_by(on_the_cluster):
+        return _run(task)
 
 
 @register("serial")
@@ -100,7 +129,7 @@ def dask(tasks, *, workers: int = 2, scheduler: str | None = None) -> Iterator[d
     client, cluster = _dask_client(workers, scheduler)
     try:
         client.run(pin_one_thread)
-        futures = [client.submit(_run, task, pure=False) for task in tasks]
+        futures = [client.submit(_run_on_cluster, task, pure=False) for task in tasks]
         for future in as_completed(futures):
             yield future.result()
     finally:
