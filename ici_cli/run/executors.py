@@ -56,7 +56,14 @@ def _run_on_cluster(task) -> dict:
         from distributed import get_client, rejoin, secede
 
         client = get_client()
-        futures = client.map(function, tasks, pure=False, priority=STRIP_PRIORITY)
+        # the strips' images stay data of this worker (about 10 MB a strip), not part of the task graph that
+        # goes through the scheduler (Dask warns from 10 MB); each strip is offered to the workers in turn, and a
+        # worker fetches its strips' data from this one directly (where a strip runs is only a preference)
+        parts = client.scatter(tasks, hash=False)
+        workers = sorted(client.scheduler_info()["workers"])
+        futures = [client.submit(function, part, pure=False, priority=STRIP_PRIORITY,
+                                 workers=[workers[i % len(workers)]], allow_other_workers=True)
+                   for i, part in enumerate(parts)]
         secede()  # while this capture waits, its worker's thread takes strips too (its own or another's)
         try:
             for future in futures:
