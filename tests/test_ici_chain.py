@@ -103,12 +103,17 @@ def test_a_belt_running_towards_minus_v(tmp_path):
     run("rectify", folder / "capture.tif", "--calib", tmp_path / "calib.json", "-o", tmp_path / "r")
     sidecar = json.loads((tmp_path / "r" / "rectified.json").read_text())
     assert min(sidecar["height_per_disparity_mm"]) > 0
-    run("match", "--views", tmp_path / "r" / "rectified.tif", "--vertical", "--height-range-mm", "-0.5,3", "-o",
-        tmp_path / "m")
-    run("export-pointcloud", tmp_path / "m", "--calib", tmp_path / "calib.json", "--stack",
-        tmp_path / "r" / "rectified.tif", "-o", tmp_path / "p")
-    objects = json.loads((folder / "ground_truth" / "objects.json").read_text())["objects"]
-    regions = _measure(tmp_path / "p" / "height_map.tif", objects)
+    _assert_the_chains_targets(tmp_path, tmp_path / "calib.json",
+                               json.loads((folder / "ground_truth" / "objects.json").read_text())["objects"])
+
+
+def _assert_the_chains_targets(work, calib, objects) -> None:
+    """Match the rectified stack in WORK/r and export its height map (the defaults, heights −0.5 … 3 mm): steps
+    within 10 µm RMS and coins within 1 % against the stage beside them (objects.json; Blaschitz et al.)."""
+    run("match", "--views", work / "r" / "rectified.tif", "--vertical", "--height-range-mm", "-0.5,3", "-o",
+        work / "m")
+    run("export-pointcloud", work / "m", "--calib", calib, "--stack", work / "r" / "rectified.tif", "-o", work / "p")
+    regions = _measure(work / "p" / "height_map.tif", objects)
     errors = [regions[f"step_{s['height_mm']}"]["median_um"] - 1000 * s["height_mm"] for s in objects["steps"]]
     assert np.sqrt(np.mean(np.square(errors))) <= 10.0
     for coin in objects["coins"]:
@@ -140,13 +145,4 @@ def test_views_that_differ_in_exposure_and_lighting(chain, tmp_path):
     tifffile.imwrite(folder / "capture.tif", np.clip(np.round(pages), 0, 255).astype(np.uint8))
     (folder / "capture.json").write_text((S / "capture.json").read_text())
     run("rectify", folder / "capture.tif", "--calib", work / "calib.json", "-o", tmp_path / "r")
-    run("match", "--views", tmp_path / "r" / "rectified.tif", "--vertical", "--height-range-mm", "-0.5,3", "-o",
-        tmp_path / "m")
-    run("export-pointcloud", tmp_path / "m", "--calib", work / "calib.json", "--stack",
-        tmp_path / "r" / "rectified.tif", "-o", tmp_path / "p")
-    regions = _measure(tmp_path / "p" / "height_map.tif", objects)
-    errors = [regions[f"step_{s['height_mm']}"]["median_um"] - 1000 * s["height_mm"] for s in objects["steps"]]
-    assert np.sqrt(np.mean(np.square(errors))) <= 10.0
-    for coin in objects["coins"]:
-        thickness = regions[f"coin_{coin['name']}"]["median_um"] - regions[f"stage_{coin['name']}"]["median_um"]
-        assert abs(thickness / 1000 / coin["thickness_mm"] - 1) <= 0.01, coin["name"]
+    _assert_the_chains_targets(tmp_path, work / "calib.json", objects)

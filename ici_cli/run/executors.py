@@ -53,22 +53,36 @@ def _run_on_cluster(task) -> dict:
     from ici_cli.match.numpy_backend import strips_run_by
 
     def on_the_cluster(function, tasks):
+        import warnings
+        from collections import deque
+
         from distributed import get_client, rejoin, secede
 
         client = get_client()
-        # the strips' images stay data of this worker (about 10 MB a strip), not part of the task graph that
-        # goes through the scheduler (Dask warns from 10 MB); each strip is offered to the workers in turn, and a
-        # worker fetches its strips' data from this one directly (where a strip runs is only a preference)
-        parts = client.scatter(tasks, hash=False)
-        workers = sorted(client.scheduler_info()["workers"])
-        futures = [client.submit(function, part, pure=False, priority=STRIP_PRIORITY,
-                                 workers=[workers[i % len(workers)]], allow_other_workers=True)
-                   for i, part in enumerate(parts)]
+        # each strip goes with its part of the images (about 10 MB for 2500 triggers × 9 views × 421 px) inside
+        # its task, through the scheduler: scattered to this worker instead, the data had to be served by this
+        # worker's event loop while its thread matched strips and held the GIL, and two workers took 13.0–14.1 s
+        # instead of 11.4–13.2 s at 20 000 triggers. A few strips per worker are in flight at a time, so that
+        # the scheduler holds a few strips' data, not a whole capture's
+        window = 2 * max(1, len(client.scheduler_info()["workers"]))
+        pending = deque(tasks)
+        futures: deque = deque()
+
+        def submit_more():
+            with warnings.catch_warnings():  # Dask's advice against large graphs: measured above
+                warnings.filterwarnings("ignore", message="Sending large graph")
+                while pending and len(futures) < window:
+                    futures.append(client.submit(function, pending.popleft(), pure=False, priority=STRIP_PRIORITY))
+
+        submit_more()
         secede()  # while this capture waits, its worker's thread takes strips too (its own or another's)
         try:
-            for future in futures:
-                yield future.result()
+            while futures:
+                future = futures.popleft()
+                result = future.result()
                 future.release()
+                submit_more()
+                yield result
         finally:
             rejoin()
 
