@@ -108,3 +108,20 @@ def test_sigterm_while_a_capture_is_processed_leaves_nothing_half_written(tmp_pa
     assert watcher.returncode == 128 + signal.SIGTERM, err
     assert not [p for p in (tmp_path / "ws").rglob(".*") if ".tmp" in p.name]
     assert not (tmp_path / "ws" / "part" / "manifest.json").exists()  # the capture is not recorded as done
+
+
+@pytest.mark.parametrize("extra", [["--executor", "dask"], ["--executor", "process"],
+                                   ["--scheduler", "tcp://127.0.0.1:8786"]])
+def test_watch_refuses_an_executor_it_would_not_use(tmp_path, extra):
+    """--watch processes each capture in its own process: an --executor or --scheduler given with it was ignored
+    without a word; now it is a usage error (exit 2, one line) and nothing is created."""
+    from click.testing import CliRunner
+
+    from ici_cli.cli.main import cli
+
+    (tmp_path / "pipeline.toml").write_text("[pipeline]\nsteps = ['match']\n")
+    (tmp_path / "incoming").mkdir()
+    result = CliRunner().invoke(cli, ["run", str(tmp_path / "pipeline.toml"), "--watch", str(tmp_path / "incoming"),
+                                      "-o", str(tmp_path / "ws"), *extra])
+    assert result.exit_code == 2 and "give no --executor or --scheduler" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "ws").exists()

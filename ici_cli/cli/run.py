@@ -66,6 +66,9 @@ def run(ctx, pipeline_path, capture_specs, workspace, executor, workers, schedul
     if incoming is not None:
         if capture_specs or validate_only:
             raise click.UsageError("--watch takes the captures from its folder: give no CAPTURES (and no --validate)")
+        if executor != "serial" or scheduler:  # it was ignored before: a user asking for Dask must hear it
+            raise click.UsageError("--watch processes each capture in this process as it arrives (its match on this "
+                                   "machine's cores): give no --executor or --scheduler")
         return _watch(ctx, pipeline, Path(incoming), Path(workspace), force=force, settle_s=settle_s,
                       idle_exit_s=idle_exit_s, write_page=write_page, wait_s=wait_s)
     if not capture_specs:
