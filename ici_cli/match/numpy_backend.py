@@ -422,8 +422,9 @@ _STRIP_RUNNER: contextvars.ContextVar = contextvars.ContextVar("strip_runner", d
 @contextlib.contextmanager
 def strips_run_by(runner):
     """Within this block, the strips of every match in this thread that has more than one are handed to
-    ``runner(function, tasks)``, which returns (or yields) ``function(task)`` for every task in order. Each task
-    carries its strip of the images; the result is the same bit for bit as matched here."""
+    ``runner(function, tasks)``, which returns (or yields) ``function(task)`` for every task in order. ``tasks`` is
+    an iterator that cuts each task's strip of the images as it is taken: take them as they are sent off. The
+    result is the same bit for bit as matched here."""
     token = _STRIP_RUNNER.set(runner)
     try:
         yield
@@ -685,9 +686,12 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
     workers = strip_workers(params, len(strips))
     runner = _STRIP_RUNNER.get()
     if runner is not None and len(strips) > 1:
-        for task in tasks:
-            _give_parts(task, reference, others, masks)
-        out = _stitched(runner(_match_strip, tasks), 0 if transposed else axis, length, timings)
+        def with_parts():  # each strip cut as the runner takes it, as where they run here
+            for task in tasks:
+                _give_parts(task, reference, others, masks)
+                yield task
+
+        out = _stitched(runner(_match_strip, with_parts()), 0 if transposed else axis, length, timings)
     elif workers > 1:
         from ici_cli.match import shared
 

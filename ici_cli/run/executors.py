@@ -65,14 +65,14 @@ def _run_on_cluster(task) -> dict:
         # instead of 11.4–13.2 s at 20 000 triggers. A few strips per worker are in flight at a time, so that
         # the scheduler holds a few strips' data, not a whole capture's
         window = 2 * max(1, len(client.scheduler_info()["workers"]))
-        pending = deque(tasks)
+        pending = iter(tasks)  # each strip's images are cut as it is taken
         futures: deque = deque()
 
         def submit_more():
             with warnings.catch_warnings():  # Dask's advice against large graphs: measured above
                 warnings.filterwarnings("ignore", message="Sending large graph")
-                while pending and len(futures) < window:
-                    futures.append(client.submit(function, pending.popleft(), pure=False, priority=STRIP_PRIORITY))
+                while len(futures) < window and (task := next(pending, None)) is not None:
+                    futures.append(client.submit(function, task, pure=False, priority=STRIP_PRIORITY))
 
         submit_more()
         secede()  # while this capture waits, its worker's thread takes strips too (its own or another's)
