@@ -65,6 +65,9 @@ HELP = {
     "baseline_weight": "Multi-view: weight each view's cost by |baseline|^this (wider views pin the disparity finer).",
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",
+    "align_rows": "Pairs: measure how far the views' rows are apart at the first match (no rectification is exact; "
+                  "0.25 px costs real pairs up to 40 % more errors) and, from 0.15 px, match again with the second "
+                  "view moved by that much (the manifest's row_offset_px).",
     "bit_depth": "Significant bits of the grey values (8 to 16); 0 = detect: uint8 is 8 bits, 16-bit files take "
                  "the smallest of 8/10/12/14/16 bits that holds their largest value, floats in 0..1 are × 255.",
 }
@@ -99,6 +102,8 @@ def _write_result(out, result) -> dict:
         if finite.any() else None,
         "strips": result.strips,
         "cost": result.cost or None,
+        "row_offset_px": result.row_offset_px,
+        "row_offset_measured_px": result.row_offset_measured_px,
         "bit_depth": result.grey_levels.bits if result.grey_levels else None,
         "grey_levels": result.grey_levels.describe() if result.grey_levels else None,
         "match_timings_s": result.timings_s,
@@ -245,6 +250,8 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
             heights = sorted(heights, reverse=bool(sum(geometry.height_per_disparity_mm) < 0))
         _warn_if_out_of_range(result, params, inputs=f"{left}, {right}" if views is None else str(views),
                               heights=heights)
+        if views is None:
+            _warn_if_rows_apart(result, inputs=f"{left}, {right}", vertical=vertical)
         with manifest.stage("write"):
             results = _write_result(out, result)
         if views is None:  # `ici fuse` reads the reference image from here (its texture evidence)
@@ -261,6 +268,8 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                  f"{results['valid_percent']} % valid before filling, disparity "
                  + ("{} … {} px, ".format(*results["disparity_range_px"]) if results["disparity_range_px"] else "none, ")
                  + (f"{results['cost']} cost, " if results.get("cost") else "")
+                 + (f"second view moved {results['row_offset_px']:+g} px across the epipolar lines, "
+                    if results.get("row_offset_px") else "")
                  + f"{summary['timings_s'].get('match', 0):.2f} s"]
     emit(ctx, summary, lines)
 
@@ -295,6 +304,21 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights) -> None:
     else:
         log.warning(start + f"largest disparity searched ({params.max_disparity:g} px): nearer parts of the scene "
                             "may need a larger --max-disparity")
+
+
+#: px: rows this far apart are a rectification to look at, not only noise it leaves
+ROWS_APART_WARNING = 0.5
+
+
+def _warn_if_rows_apart(result, *, inputs: str, vertical: bool) -> None:
+    """A warning when the pair's rows were far apart: the match allowed for it, but the rectification (or the
+    calibration it came from) is off, and everything else made from it (fused maps, point clouds) may be too."""
+    offset = result.row_offset_px
+    if offset is None or abs(offset) < ROWS_APART_WARNING:
+        return
+    across = "columns" if vertical else "rows"
+    log.warning(f"{inputs}: the two views' {across} are {abs(offset):.2f} px apart (matched after moving the "
+                f"second view by {offset:+.2f} px); check the rectification and the calibration it came from")
 
 
 def _read_masks(mask_left, mask_right, shape):

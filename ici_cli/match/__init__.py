@@ -81,6 +81,9 @@ class MatchParameters:
     # significant bits of the stored grey values (8..16), 0 = from the images (ici_cli.levels): every
     # grey-level constant above assumes 0..255, so deeper images are put on that scale first
     bit_depth: int = 0
+    # pairs: measure how far the views' rows are apart at the first match (a rectification is never exact) and,
+    # from 0.15 px, match again with the other view moved by that much (ici_cli.match.alignment)
+    align_rows: bool = True
 
     @property
     def labels(self) -> np.ndarray:
@@ -102,6 +105,10 @@ class MatchResult:
     strips: int = 1
     grey_levels: GreyLevels | None = None  # how the inputs' values were put on the 8-bit scale
     cost: str = ""  # the matching cost used (what cost="auto" chose)
+    # px across the epipolar lines (ici_cli.match.alignment): the other view was moved by row_offset_px before
+    # the match (0.0: not moved); row_offset_measured_px is what the first match measured (None: not measured)
+    row_offset_px: float | None = None
+    row_offset_measured_px: float | None = None
 
 
 #: grey levels (8-bit scale): views whose grey-level quantiles differ by more than this do not share their
@@ -220,7 +227,19 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
     params = concrete_cost(params, reference, [other])
     start = time.perf_counter()
-    result = BACKENDS[backend](reference, other, params, masks=masks)
+    result = _matched(BACKENDS[backend], reference, other, params, masks)
+    if params.align_rows:
+        result = _aligned(BACKENDS[backend], reference, other, params, masks, result)
+    result.validity = _codes(reference, result, params)
+    result.timings_s["match"] = round(time.perf_counter() - start, 4)
+    result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
+    return _transposed_back(result) if transpose else result
+
+
+def _matched(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
+             masks: Masks | None) -> MatchResult:
+    """One backend's match of a pair, its pixels whose match lands on the other view's masked data invalid."""
+    result = matcher(reference, other, params, masks=masks)
     if masks is not None and masks.other is not None:
         # the final filters move a few pixels next to a masked band by a pixel: their match is checked again
         from ici_cli.match.validity import BIT, mask_reasons
@@ -229,10 +248,53 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
         result.valid = result.valid & ~lands
         result.validity = result.validity | np.where(lands, np.uint16(BIT["masked_other"]), np.uint16(0))
         result.confidence = np.where(lands, np.float32(0), result.confidence)
-    result.validity = _codes(reference, result, params)
-    result.timings_s["match"] = round(time.perf_counter() - start, 4)
-    result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
-    return _transposed_back(result) if transpose else result
+    return result
+
+
+#: re-alignments of a pair at most: a pair far off matches poorly at first, and its first measure falls short
+#: (a pair moved by 1 px: 0.5–1.0 px measured); after the first the view is resampled anyway, so the later
+#: rounds follow the offset down to REALIGNMENT_TOLERANCE px
+ALIGNMENT_ROUNDS = 3
+REALIGNMENT_TOLERANCE = 0.05
+
+
+def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
+             masks: Masks | None, result: MatchResult) -> MatchResult:
+    """``result``, or the pair matched again with the other view moved across the rows by the offset its
+    match measures (ici_cli.match.alignment), while that offset is above ROW_OFFSET_TOLERANCE.
+
+    A re-match is kept only where its matched pixels cost less on average than before (the same cost
+    function, so the two are comparable): a measure misled by a poor match cannot make the result worse.
+    ``result.row_offset_px`` is the offset applied (0.0 where none) and ``row_offset_measured_px`` the
+    first measure.
+    """
+    from ici_cli.match.alignment import ROW_OFFSET_TOLERANCE, resample_mask_rows, resample_rows, row_offset
+
+    start = time.perf_counter()
+    applied, measured = 0.0, None
+    for _ in range(ALIGNMENT_ROUNDS):
+        offset = row_offset(reference, resample_rows(other, applied) if applied else other,
+                            result.disparity, result.valid, window=tuple(params.census_window))
+        if offset is None:
+            break
+        measured = offset.offset_px if measured is None else measured
+        if abs(offset.offset_px) < (REALIGNMENT_TOLERANCE if applied else ROW_OFFSET_TOLERANCE):
+            break
+        trial = applied + offset.offset_px
+        moved = Masks(masks.reference, resample_mask_rows(masks.other, trial)) if masks is not None else None
+        again = _matched(matcher, reference, resample_rows(other, trial), params, moved)
+        if _mean_cost(again) >= _mean_cost(result):
+            break
+        result, applied = again, trial
+    result.timings_s["row_alignment"] = round(time.perf_counter() - start, 4)
+    result.row_offset_px = round(applied, 3)
+    result.row_offset_measured_px = None if measured is None else round(measured, 3)
+    return result
+
+
+def _mean_cost(result: MatchResult) -> float:
+    """The mean matching cost (score, 0..1) of a result's valid pixels."""
+    return float(np.mean(result.score[result.valid])) if result.valid.any() else float("inf")
 
 
 def _codes(reference: np.ndarray, result: MatchResult, params: MatchParameters) -> np.ndarray:

@@ -68,8 +68,8 @@ def census_pair(reference: np.ndarray, other: np.ndarray, window: tuple[int, int
 CENSUS_BLOCK_PIXELS = 1 << 17
 
 
-def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.ndarray:
-    """Census bits of every pixel, packed into uint64, shape (H, W).
+def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7), rows: np.ndarray | None = None) -> np.ndarray:
+    """Census bits of every pixel, packed into uint64, shape (H, W); of the listed ``rows`` only, (len(rows), W).
 
     Bit k is set when neighbour k of the ``window`` (width, height; odd, at most 64 pixels besides the
     centre) is darker than the centre, neighbours in row-major order. Borders are replicated. The
@@ -84,21 +84,27 @@ def census_transform(image: np.ndarray, window: tuple[int, int] = (9, 7)) -> np.
     image = as_uint8(image)
     rx, ry = width // 2, height // 2
     padded = cv2.copyMakeBorder(image, ry, ry, rx, rx, cv2.BORDER_REPLICATE)
-    h, w = image.shape
+    w = image.shape[1]
+    listed = np.arange(image.shape[0]) if rows is None else np.asarray(rows, np.int64)
+    h = listed.size
     out = np.empty((h, w, 8), np.uint8)
     # blocks of rows whose images and eight bit planes stay in the core's cache across the 62 comparisons
     # (1.6× faster than whole images on a 421 × 5000 strip; an image up to ~300 rows × 500 px is one block)
-    rows = max(8, CENSUS_BLOCK_PIXELS // max(w, 1))
-    for r0 in range(0, h, rows):
-        n = min(h, r0 + rows) - r0
-        centre = image[r0: r0 + n]
+    block = max(8, CENSUS_BLOCK_PIXELS // max(w, 1))
+    for r0 in range(0, h, block):
+        n = min(h, r0 + block) - r0
+        # every row, as slices; listed rows, gathered
+        at = slice(r0, r0 + n) if rows is None else listed[r0: r0 + n]
+        centre = image[at]
         packed = np.zeros((8, n, w), np.uint8)
         bit = 0
         for dy in range(-ry, ry + 1):
+            near = slice(r0 + ry + dy, r0 + ry + dy + n) if rows is None else listed[r0: r0 + n] + ry + dy
+            band = padded[near]
             for dx in range(-rx, rx + 1):
                 if dx == 0 and dy == 0:
                     continue
-                neighbour = padded[r0 + ry + dy: r0 + ry + dy + n, rx + dx: rx + dx + w]
+                neighbour = band[:, rx + dx: rx + dx + w]
                 darker = cv2.compare(neighbour, centre, cv2.CMP_LT)  # 0/255
                 byte = packed[bit // 8]
                 cv2.bitwise_or(byte, cv2.bitwise_and(darker, 1 << (bit % 8), dst=darker), dst=byte)

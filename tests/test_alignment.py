@@ -1,0 +1,188 @@
+"""A pair whose rows are not exactly aligned (a rectification is never exact): the offset across the epipolar
+lines measured from the match, and the pair matched again with the second view moved by it."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from ici_cli.match import MatchParameters, match_pair
+from ici_cli.match.alignment import ROW_OFFSET_TOLERANCE, lanczos_weights, resample_rows, row_offset
+
+from conftest import REPO, shared_dataset
+
+sys.path.insert(0, str(REPO))
+from benchmarks.bench_real_pairs import bad1  # noqa: E402
+
+DISPARITY = 6.0  # px, of the synthetic plane below
+
+
+def _texture(h=180, w=240, seed=3) -> np.ndarray:
+    """A smooth random texture on the 8-bit scale (float32): noise low-passed so that it can be resampled."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 1.2)
+    return (128 + 60 * noise / noise.std()).astype(np.float32)
+
+
+def _pair(offset: float, *, h=180, w=240):
+    """(left, right) of a fronto-parallel plane at DISPARITY px whose right view is ``offset`` px lower: the
+    right view's row y shows what the left's row y − offset shows (x_right = x_left − DISPARITY)."""
+    import cv2
+
+    scene = _texture(h + 20, w + 20)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    left = cv2.remap(scene, xs + 10, ys + 10, cv2.INTER_CUBIC)
+    right = cv2.remap(scene, xs + 10 + DISPARITY, ys + 10 - offset, cv2.INTER_CUBIC)
+    return np.clip(np.round(left), 0, 255).astype(np.uint8), np.clip(np.round(right), 0, 255).astype(np.uint8)
+
+
+def test_resampling_rows_follows_the_lanczos_definition():
+    rng = np.random.default_rng(0)
+    image = rng.uniform(0, 255, (40, 7)).astype(np.float32)
+    assert np.array_equal(resample_rows(image, 0.0), image)
+    # a whole offset is a row shift (edges replicated)
+    assert np.allclose(resample_rows(image, 2.0)[:-2], image[2:], atol=1e-4)
+    assert np.allclose(resample_rows(image, -3.0)[3:], image[:-3], atol=1e-4)
+    # a fractional one: the 6 taps of Lanczos-3 around y + offset, written out
+    weights = lanczos_weights(0.3)
+    for y in range(5, 30):
+        expected = sum(w * image[y + 1 + t] for w, t in zip(weights, range(-2, 4)))
+        assert resample_rows(image, 1.3)[y] == pytest.approx(expected, abs=1e-3)
+    assert resample_rows(image.astype(np.uint8), 0.5).dtype == np.uint8
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.3, -0.6, 1.2])
+def test_the_offset_is_measured_at_the_true_disparity(offset):
+    left, right = _pair(offset)
+    disparity = np.full(left.shape, DISPARITY, np.float32)
+    measured = row_offset(left, right, disparity, np.ones(left.shape, bool))
+    # the second view moved by the offset measured shows what the reference shows: o is the true offset
+    assert measured.offset_px == pytest.approx(offset, abs=0.05)
+
+
+def test_a_pair_out_of_alignment_is_matched_as_if_it_were_aligned():
+    params = MatchParameters(min_disparity=0, max_disparity=15)
+    aligned = match_pair(*_pair(0.0), params)
+    off = _pair(0.45)
+    result = match_pair(*off, params)
+    unaligned = match_pair(*off, MatchParameters(min_disparity=0, max_disparity=15, align_rows=False))
+    truth = np.full(aligned.disparity.shape, DISPARITY)
+    inner = np.zeros(truth.shape, bool)
+    inner[10:-10, 20:-10] = True
+
+    def error(r):
+        return float(np.mean(np.abs(r.disparity - truth)[inner]))
+
+    assert result.row_offset_px == pytest.approx(0.45, abs=0.05)
+    assert error(result) < 0.5 * error(unaligned)
+    assert error(result) <= error(aligned) + 0.02
+    assert "row_alignment" in result.timings_s
+
+
+def test_a_well_aligned_pair_is_not_resampled():
+    left, right = _pair(0.0)
+    params = MatchParameters(min_disparity=0, max_disparity=15)
+    result = match_pair(left, right, params)
+    plain = match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=15, align_rows=False))
+    assert result.row_offset_px == 0.0
+    assert abs(result.row_offset_measured_px) < ROW_OFFSET_TOLERANCE
+    assert np.array_equal(result.disparity, plain.disparity, equal_nan=True)
+
+
+def test_a_vertical_pair_is_aligned_across_its_columns():
+    # the lower camera of a vertical pair, its columns 0.4 px apart: the same problem transposed
+    left, right = _pair(-0.4)
+    result = match_pair(left.T.copy(), right.T.copy(), MatchParameters(min_disparity=0, max_disparity=15),
+                        transpose=True)
+    assert result.row_offset_px == pytest.approx(-0.4, abs=0.05)
+    inner = result.disparity[20:-10, 10:-10]
+    assert float(np.mean(np.abs(inner - DISPARITY))) < 0.1
+
+
+def test_masks_move_with_the_view():
+    from ici_cli.match.validity import Masks
+
+    left, right = _pair(0.5)
+    mask = np.ones(right.shape, bool)
+    mask[:, 100:110] = False  # a column band without data in the right view
+    result = match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=15),
+                        masks=Masks(None, mask))
+    assert result.row_offset_px == pytest.approx(0.5, abs=0.05)
+    # no pixel is taken as a match inside the band (x_right = x − 6 in 100..109)
+    matched = np.round(np.arange(right.shape[1])[None, :] - result.disparity)
+    assert not np.any(result.valid & (matched >= 100) & (matched <= 109))
+
+
+@pytest.mark.shared_data
+def test_motorcycle_is_matched_at_its_rows_offset():
+    """Middlebury 2014's pairs are rectified from the calibration as a user's rig is (the "imperfect" version,
+    PROVENANCE.md): Motorcycle's views are about 0.25 px apart vertically. Dense bad-1 on the non-occluded
+    pixels against its ground truth: 7.85 % as given, 4.8 % matched at the measured offset (docs/benchmarks.md,
+    OpenCV SGBM-HH 14.6 % in the same benchmark)."""
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+
+    folder = shared_dataset("middlebury_2014") / "Motorcycle"
+    truth = read_map(folder / "disp0.pfm")
+    mask = read_image(folder / "mask0nocc.png", grayscale=True) == 255
+    left, right = read_image(folder / "im0.png"), read_image(folder / "im1.png")
+    params = MatchParameters(min_disparity=0, max_disparity=69)
+    result = match_pair(left, right, params)
+    plain = match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=69, align_rows=False))
+    truth = np.where(np.isfinite(truth), truth, np.nan)
+    assert -0.35 < result.row_offset_px < -0.15
+    assert bad1(result.disparity, truth, mask) < 5.5 < 7.0 < bad1(plain.disparity, truth, mask)
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("offset", [0.5, -1.0])
+def test_a_middlebury_pair_moved_across_its_rows_keeps_its_accuracy(offset):
+    """Tsukuba (Middlebury v2, one camera moved along a rail: its rows agree) with its right view moved by a
+    rectification's error: dense bad-1 within 0.3 points of the pair as given (3.13 %, ground truth ×16,
+    PROVENANCE.md); without the alignment 5.5 % at +0.5 px and 8.8 % at −1 px."""
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+
+    folder = shared_dataset("middlebury_v2") / "tsukuba"
+    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)
+    mask = read_image(folder / "nonocc.png", grayscale=True) == 255
+    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    params = MatchParameters(min_disparity=0, max_disparity=15)
+    given = bad1(match_pair(left, right, params).disparity, truth, mask)
+    moved = match_pair(left, resample_rows(right, offset), params)
+    assert moved.row_offset_px == pytest.approx(-offset, abs=0.1)
+    assert bad1(moved.disparity, truth, mask) <= given + 0.3
+
+
+def test_ici_match_reports_the_offset_and_warns_when_rows_are_far_apart(tmp_path):
+    import tifffile
+    from click.testing import CliRunner
+
+    from ici_cli.cli.main import cli as main
+
+    for name, offset in (("near", 0.0), ("far", 0.8)):
+        left, right = _pair(offset)
+        tifffile.imwrite(tmp_path / f"{name}_l.tif", left)
+        tifffile.imwrite(tmp_path / f"{name}_r.tif", right)
+    runner = CliRunner()
+    near = runner.invoke(main, ["match", str(tmp_path / "near_l.tif"), str(tmp_path / "near_r.tif"),
+                                "--max-disparity", "15", "-o", str(tmp_path / "near")])
+    assert near.exit_code == 0, near.output
+    assert "apart" not in near.output
+    manifest = json.loads((tmp_path / "near" / "manifest.json").read_text())
+    assert manifest["results"]["row_offset_px"] == 0.0
+    far = runner.invoke(main, ["match", str(tmp_path / "far_l.tif"), str(tmp_path / "far_r.tif"),
+                               "--max-disparity", "15", "-o", str(tmp_path / "far")])
+    assert far.exit_code == 0, far.output
+    assert "px apart" in far.output and "far_l.tif" in far.output
+    manifest = json.loads((tmp_path / "far" / "manifest.json").read_text())
+    assert manifest["results"]["row_offset_px"] == pytest.approx(0.8, abs=0.05)
+    off = runner.invoke(main, ["match", str(tmp_path / "far_l.tif"), str(tmp_path / "far_r.tif"),
+                               "--max-disparity", "15", "--no-align-rows", "-o", str(tmp_path / "off")])
+    assert off.exit_code == 0, off.output
+    assert json.loads((tmp_path / "off" / "manifest.json").read_text())["results"]["row_offset_px"] is None
