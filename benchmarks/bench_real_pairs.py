@@ -64,9 +64,33 @@ def _match(left, right, largest, backend="numpy", **options):
     from ici_cli.match import MatchParameters, match_pair
 
     params = MatchParameters(min_disparity=0, max_disparity=largest, **options)
-    if backend == "opencv":
-        params = MatchParameters(min_disparity=0, max_disparity=largest, fill=False, refinement="parabola", **options)
+    if backend == "opencv":  # OpenCV's own output: its holes, its sub-pixel, the rows as given
+        params = MatchParameters(min_disparity=0, max_disparity=largest, fill=False, refinement="parabola",
+                                 align_rows=False, **options)
     return match_pair(left, right, params, backend=backend)
+
+
+def rows(pairs) -> str:
+    """The offset of each pair's rows that its first match measures, and the dense bad-1 without and with the
+    re-alignment: as given, and with the right view moved by a rectification error of +0.5 and −1 px."""
+    from ici_cli.match.alignment import resample_rows
+
+    cells = []
+    for name, left, right, truth, mask, largest in pairs:
+        result = _match(left, right, largest)
+        row = [name, f"{result.row_offset_measured_px:+.3f}", f"{result.row_offset_px:+.3f}",
+               f"{bad1(_match(left, right, largest, align_rows=False).disparity, truth, mask):.2f}",
+               f"{bad1(result.disparity, truth, mask):.2f}"]
+        for offset in (0.5, -1.0):
+            moved = resample_rows(right, offset)
+            row.append(f"{bad1(_match(left, moved, largest, align_rows=False).disparity, truth, mask):.2f} → "
+                       f"{bad1(_match(left, moved, largest).disparity, truth, mask):.2f}")
+        cells.append(row)
+    return ("Rows: the offset across the epipolar lines measured at the first match (px; the second view moved by "
+            "'applied' before the final match), dense bad-1.0 % with --no-align-rows and by default; then the right "
+            "view moved by a rectification error (Lanczos-3 down its columns), --no-align-rows → default\n\n"
+            + table(["pair", "measured", "applied", "--no-align-rows", "default", "moved +0.5 px", "moved −1 px"],
+                    cells))
 
 
 def accuracy(pairs) -> str:
@@ -197,9 +221,13 @@ def speed(repeats: int) -> str:
 
     ours = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)), repeats)
     cv = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
-                                                              refinement="parabola"), backend="opencv"), repeats)
+                                                              refinement="parabola", align_rows=False),
+                                    backend="opencv"), repeats)
+    unaligned = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
+                                                                     align_rows=False)), repeats)
     return (f"Speed on Teddy (450×375, disparities 0 … {largest}, 8 paths), best of {repeats} in the same run: "
-            f"ici {ours:.3f} s, OpenCV SGBM-HH {cv:.3f} s, ratio {ours / cv:.2f}× (target ≤ 3×)")
+            f"ici {ours:.3f} s, OpenCV SGBM-HH {cv:.3f} s, ratio {ours / cv:.2f}× (target ≤ 3×); "
+            f"ici --no-align-rows {unaligned:.3f} s ({unaligned / cv:.2f}×: the rows' measure is the difference)")
 
 
 def main() -> None:
@@ -209,8 +237,10 @@ def main() -> None:
         return
     quick = "--quick" in sys.argv
     some = pairs if not quick else pairs[:2]
-    sections = [accuracy(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(), confidence(pairs),
-                speed(3 if quick else 7)]
+    sections = [accuracy(pairs), rows(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(),
+                confidence(pairs), speed(3 if quick else 7)]
+    if "--only-rows" in sys.argv:
+        sections = [rows(pairs), speed(7)]
     if "--only-confidence" in sys.argv:
         sections = [confidence(pairs)]
     if "--only-census-sweep" in sys.argv:
