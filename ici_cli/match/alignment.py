@@ -1,9 +1,9 @@
 """The residual offset of a rectified pair across its epipolar lines, measured from the match itself.
 
 A real rig's rectification is never exact: the Middlebury 2014 pairs, rectified from their calibration as a
-user's rig would be, are 0.25–0.3 px apart vertically (Motorcycle), and a fraction of a pixel costs a matcher
-more than any of its parameters: Motorcycle's dense bad-1 is 7.9 % as given and 4.6 % re-aligned by 0.3 px;
-Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM compares pixels on the same row only, so it
+user's rig would be, are a fifth of a pixel apart vertically (Motorcycle: 0.22 px measured), and a fraction of
+a pixel costs a matcher more than any of its parameters: Motorcycle's dense bad-1 is 7.85 % as given and
+4.83 % matched at its measured offset; Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM compares pixels on the same row only, so it
 cannot absorb the offset, and nothing in its output says it is there.
 
 The offset is measured with the matcher's own evidence: at the disparities of a first match, the mean census
@@ -21,8 +21,9 @@ import numpy as np
 
 #: px: a pair is re-aligned and matched again where its rows are at least this far apart. An offset of
 #: 0.15 px costs 1.2–3.3 points of bad-1 on Venus, Teddy and Motorcycle; the measure itself is within
-#: ~0.05 px of the best alignment on the Middlebury pairs (v2: 0.02–0.09 px from 0), so well-rectified
-#: pairs are not resampled, which alone costs up to 0.2 points (Piano, docs/benchmarks.md)
+#: 0.1 px of the best alignment on the Middlebury pairs (the v2 pairs, one camera moved along a rail, measure
+#: 0.02–0.09 px), so well-rectified pairs are not resampled, which alone costs up to 0.2 points (Piano,
+#: docs/benchmarks.md)
 ROW_OFFSET_TOLERANCE = 0.15
 #: px: the largest offset looked for; beyond it the first match is too poor to measure from
 ROW_OFFSET_LIMIT = 2.0
