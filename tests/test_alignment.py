@@ -65,6 +65,22 @@ def test_the_offset_is_measured_at_the_true_disparity(offset):
     assert measured.offset_px == pytest.approx(offset, abs=0.05)
 
 
+@pytest.mark.parametrize("change", ["noise", "exposure", "colour"])
+def test_the_offset_is_measured_through_noise_exposure_and_colour(change):
+    """What two real cameras add: sensor noise (σ 4 grey levels in each view), another exposure and tone curve
+    (gain 0.6, γ 1.3: the census compares only the order of grey levels), colour images."""
+    left, right = _pair(0.35)
+    rng = np.random.default_rng(5)
+    if change == "noise":
+        left, right = (np.clip(np.round(v + rng.normal(0, 4, v.shape)), 0, 255).astype(np.uint8) for v in (left, right))
+    elif change == "exposure":
+        right = np.clip(np.round(255 * (0.6 * right / 255.0) ** 1.3), 0, 255).astype(np.uint8)
+    else:
+        left, right = (np.dstack([v, np.roll(v, 1, axis=1), 255 - v]) for v in (left, right))
+    result = match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=15))
+    assert result.row_offset_px == pytest.approx(0.35, abs=0.05)
+
+
 def test_a_pair_out_of_alignment_is_matched_as_if_it_were_aligned():
     params = MatchParameters(min_disparity=0, max_disparity=15)
     aligned = match_pair(*_pair(0.0), params)
@@ -186,3 +202,10 @@ def test_ici_match_reports_the_offset_and_warns_when_rows_are_far_apart(tmp_path
                                "--max-disparity", "15", "--no-align-rows", "-o", str(tmp_path / "off")])
     assert off.exit_code == 0, off.output
     assert json.loads((tmp_path / "off" / "manifest.json").read_text())["results"]["row_offset_px"] is None
+
+
+def test_a_pair_without_texture_is_left_as_it_is():
+    """Nothing to measure from (a blank wall): no offset is measured and the views are matched as given."""
+    blank = np.full((120, 160), 90, np.uint8)
+    result = match_pair(blank, blank.copy(), MatchParameters(min_disparity=0, max_disparity=15))
+    assert result.row_offset_px == 0.0 and result.row_offset_measured_px is None

@@ -27,6 +27,8 @@ import numpy as np
 ROW_OFFSET_TOLERANCE = 0.15
 #: px: the largest offset looked for; beyond it the first match is too poor to measure from
 ROW_OFFSET_LIMIT = 2.0
+#: bits of mean census distance: a curve that moves less than this over ±0.2 px has nothing to measure from
+FLAT_CURVE_BITS = 1e-3
 #: at most this many matched pixels enter the measure (a regular subsample of them)
 MAX_SAMPLES = 120_000
 
@@ -137,7 +139,8 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
 
     Images on the 8-bit scale as matched (H, W) or (H, W, 3); ``disparity`` px of the reference's pixels
     (x_other = x − d), ``valid`` where it passed the matcher's checks. None where fewer than ``min_pixels``
-    matched pixels can be used (nothing to measure from). The measure first looks at ±0.2 px; only a pair
+    matched pixels can be used, or where moving the view does not change their distances (no texture): there
+    is nothing to measure from. The measure first looks at ±0.2 px; only a pair
     whose rows are off goes on to the wider search (up to ROW_OFFSET_LIMIT) and the fine fit.
     """
     curve = _Curve(reference, other, disparity, valid, window)
@@ -145,6 +148,8 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
         return None
     near = np.array([-0.2, 0.0, 0.2])
     values = np.array([curve(o) for o in near])
+    if np.ptp(values) < FLAT_CURVE_BITS:  # moving the view changes nothing: no texture to measure from
+        return None
     if values[1] <= values.min():
         # the best alignment is within ±0.2 px: where the parabola puts it below the tolerance, the pair is
         # not re-aligned and the finer search would not change that
@@ -161,6 +166,8 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
     lowest = int(np.argmin(values))
     around = slice(max(0, lowest - 2), lowest + 3)
     vertex = _vertex(fine[around], values[around])
-    if vertex is None or abs(vertex - fine[lowest]) > 0.1:
+    if vertex is None:  # no lowest point: nothing the offset could be told from
+        return None
+    if abs(vertex - fine[lowest]) > 0.1:  # a lopsided curve: its lowest sample is the better estimate
         vertex = float(fine[lowest])
     return RowOffset(float(np.clip(vertex, -ROW_OFFSET_LIMIT, ROW_OFFSET_LIMIT)), curve.pixels)
