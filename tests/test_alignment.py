@@ -209,3 +209,60 @@ def test_a_pair_without_texture_is_left_as_it_is():
     blank = np.full((120, 160), 90, np.uint8)
     result = match_pair(blank, blank.copy(), MatchParameters(min_disparity=0, max_disparity=15))
     assert result.row_offset_px == 0.0 and result.row_offset_measured_px is None
+
+
+def test_the_views_of_a_stack_drift_in_proportion_to_their_baselines():
+    """Five views of a plane, view k moved c·b_k across the epipolar lines (a transport turned in the belt's
+    plane): the measured drift per unit baseline is c."""
+    import cv2
+
+    from ici_cli.match import match_views
+
+    c, baselines = 0.08, [-2.0, -1.0, 1.0, 2.0]
+    scene = _texture(220, 280)
+    ys, xs = np.mgrid[0:180, 0:240].astype(np.float32)
+    disparity = 2.5  # px per unit baseline
+
+    def view(b):
+        image = cv2.remap(scene, xs + 20 + disparity * b, ys + 20 - c * b, cv2.INTER_CUBIC)
+        return np.clip(np.round(image), 0, 255).astype(np.uint8)
+
+    result = match_views(view(0.0), [view(b) for b in baselines], baselines,
+                         MatchParameters(min_disparity=0, max_disparity=5, disparity_step=0.1))
+    drift = result.view_drift
+    # each offset to the measure's precision on a synthetic pair (0.05 px, the tests above)
+    assert drift.offsets_px[0] == pytest.approx(-2 * c, abs=0.05) and drift.offsets_px[3] == pytest.approx(2 * c, abs=0.05)
+    assert drift.offsets_px[1] is None and drift.offsets_px[2] is None  # only the outer views are measured
+    assert drift.per_baseline_px == pytest.approx(c, abs=0.025)
+
+
+def test_a_stack_rectified_with_a_turned_transport_is_pointed_out(tmp_path):
+    """The sample capture rectified with its calibration's transport turned by 0.1° in the belt's plane (a camera
+    knocked after calibration): `ici match --views` measures 0.1° from the views' drift across the belt and warns;
+    rectified with the true calibration, it measures under 0.005° and says nothing (sample_data/ici: the
+    simulator's true parameters)."""
+    from click.testing import CliRunner
+
+    from ici_cli.cli.main import cli
+
+    sample = REPO / "sample_data" / "ici"
+    calibration = json.loads((sample / "calibration.json").read_text())
+    t = np.array(calibration["line_scan_cameras"]["ici"]["transport_direction"])
+    a = np.radians(0.1)
+    turned = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]) @ t
+    calibration["line_scan_cameras"]["ici"]["transport_direction"] = turned.tolist()
+    (tmp_path / "turned.json").write_text(json.dumps(calibration))
+    runner = CliRunner()
+    for name, calib in (("true", sample / "calibration.json"), ("turned", tmp_path / "turned.json")):
+        done = runner.invoke(cli, ["rectify", str(sample / "capture.tif"), "--calib", str(calib), "-o",
+                                   str(tmp_path / f"r_{name}")])
+        assert done.exit_code == 0, done.output
+        done = runner.invoke(cli, ["match", "--views", str(tmp_path / f"r_{name}" / "rectified.tif"), "--vertical",
+                                   "--height-range-mm", "-0.5,3", "-o", str(tmp_path / f"m_{name}")])
+        assert done.exit_code == 0, done.output
+        drift = json.loads((tmp_path / f"m_{name}" / "manifest.json").read_text())["results"]["transport_drift_deg"]
+        if name == "true":
+            assert abs(drift) < 0.005 and "across the belt" not in done.output
+        else:
+            assert drift == pytest.approx(0.1, abs=0.01)
+            assert "across the belt" in done.output and "Calibrate it again" in done.output

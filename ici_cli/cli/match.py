@@ -104,6 +104,7 @@ def _write_result(out, result) -> dict:
         "cost": result.cost or None,
         "row_offset_px": result.row_offset_px,
         "row_offset_measured_px": result.row_offset_measured_px,
+        "view_offsets_px": list(result.view_drift.offsets_px) if result.view_drift else None,
         "bit_depth": result.grey_levels.bits if result.grey_levels else None,
         "grey_levels": result.grey_levels.describe() if result.grey_levels else None,
         "match_timings_s": result.timings_s,
@@ -252,8 +253,13 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                               heights=heights)
         if views is None:
             _warn_if_rows_apart(result, inputs=f"{left}, {right}", vertical=vertical)
+        else:
+            # the angle needs the stack's own baselines (in its unit_px), not ones given with --baselines
+            drift = _transport_drift(result, sidecar if baselines is None else None, inputs=str(views))
         with manifest.stage("write"):
             results = _write_result(out, result)
+        if views is not None:
+            results["transport_drift_deg"] = drift
         if views is None:  # `ici fuse` reads the reference image from here (its texture evidence)
             results["reference_image"] = str(Path(left).resolve())
         return results
@@ -319,6 +325,31 @@ def _warn_if_rows_apart(result, *, inputs: str, vertical: bool) -> None:
     across = "columns" if vertical else "rows"
     log.warning(f"{inputs}: the two views' {across} are {abs(offset):.2f} px apart (matched after moving the "
                 f"second view by {offset:+.2f} px); check the rectification and the calibration it came from")
+
+
+#: px: a line-scan stack whose outer views lie this far across the belt from the reference was rectified with a
+#: transport that is not the rig's (0.03° in the belt's plane: 0.2 px on the sample's rig, its heights unchanged;
+#: 0.1°: 0.7 px, its steps 1.3 → 6.1 µm RMS)
+VIEWS_DRIFT_WARNING = 0.25
+
+
+def _transport_drift(result, sidecar, *, inputs: str) -> float | None:
+    """The angle (degrees) by which the transport's direction in the plane of the belt differs from the one the
+    stack was rectified with, from its views' drift across the belt (None: not a rectified line-scan stack, or
+    not measured); a warning when the outer views drift VIEWS_DRIFT_WARNING px or more."""
+    import numpy as np
+
+    drift = result.view_drift
+    if drift is None or drift.per_baseline_px is None or not sidecar or "unit_px" not in sidecar:
+        return None
+    angle = float(np.degrees(np.arctan(drift.per_baseline_px / float(sidecar["unit_px"]))))
+    measured = [o for o in drift.offsets_px if o is not None]
+    if max(abs(o) for o in measured) >= VIEWS_DRIFT_WARNING:
+        log.warning(f"{inputs}: the outer views lie {' and '.join(f'{o:+.2f}' for o in measured)} px across the belt "
+                    f"from the reference: the transport runs {abs(angle):.3f}° off the direction the stack was "
+                    "rectified with. Has the camera moved since it was calibrated? Calibrate it again "
+                    "(`ici calibrate ici`)")
+    return round(angle, 4) + 0.0  # (no −0.0 in the manifest)
 
 
 def _read_masks(mask_left, mask_right, shape):

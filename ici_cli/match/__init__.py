@@ -82,7 +82,8 @@ class MatchParameters:
     # grey-level constant above assumes 0..255, so deeper images are put on that scale first
     bit_depth: int = 0
     # pairs: measure how far the views' rows are apart at the first match (a rectification is never exact) and,
-    # from 0.15 px, match again with the other view moved by that much (ici_cli.match.alignment)
+    # from 0.15 px, match again with the other view moved by that much (ici_cli.match.alignment); several
+    # views: measure each one's offset, and report it only (a line-scan stack's drift is its calibration's)
     align_rows: bool = True
 
     @property
@@ -109,6 +110,8 @@ class MatchResult:
     # the match (0.0: not moved); row_offset_measured_px is what the first match measured (None: not measured)
     row_offset_px: float | None = None
     row_offset_measured_px: float | None = None
+    # multi-view: each view's offset across the epipolar lines and its slope against the baselines (measured only)
+    view_drift: object = None  # ici_cli.match.alignment.ViewDrift
 
 
 #: grey levels (8-bit scale): views whose grey-level quantiles differ by more than this do not share their
@@ -336,9 +339,31 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
     # worker (the images' rows), and the maps and their validity codes come back in the images' orientation
     result = match_views_numpy(reference, list(others), [float(b) for b in baselines], params, transposed=transpose,
                                codes=True)
+    if params.align_rows:
+        result.view_drift = _view_drift(reference, others, baselines, result, params, transpose)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels, result.cost = levels, params.cost
     return result
+
+
+def _view_drift(reference, others, baselines, result: MatchResult, params: MatchParameters, transpose: bool):
+    """The views' offsets across the epipolar lines (ici_cli.match.alignment.view_drift), measured on the middle
+    of the problem's columns, cut before a vertical stack is transposed (a long capture is never copied whole)."""
+    from ici_cli.match.alignment import DRIFT_SPAN, view_drift
+
+    start = time.perf_counter()
+    length = reference.shape[0 if transpose else 1]
+    a = max(0, (length - DRIFT_SPAN) // 2)
+    part = np.s_[a: a + DRIFT_SPAN] if transpose else np.s_[:, a: a + DRIFT_SPAN]
+
+    def problem(image):
+        image = image[part]
+        return transpose_image(image) if transpose else image
+
+    drift = view_drift(problem(reference), [problem(o) for o in others], list(baselines), problem(result.disparity),
+                       problem(result.valid), window=tuple(params.census_window))
+    result.timings_s["view_drift"] = round(time.perf_counter() - start, 4)
+    return drift
 
 
 def _transposed_back(result: MatchResult) -> MatchResult:

@@ -139,8 +139,8 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
 
     Images on the 8-bit scale as matched (H, W) or (H, W, 3); ``disparity`` px of the reference's pixels
     (x_other = x − d), ``valid`` where it passed the matcher's checks. None where fewer than ``min_pixels``
-    matched pixels can be used, or where moving the view does not change their distances (no texture): there
-    is nothing to measure from. The measure first looks at ±0.2 px; only a pair
+    matched pixels can be used, where moving the view does not change their distances (no texture), or where
+    the best alignment lies beyond ROW_OFFSET_LIMIT: there is nothing to measure from. The measure first looks at ±0.2 px; only a pair
     whose rows are off goes on to the wider search (up to ROW_OFFSET_LIMIT) and the fine fit.
     """
     curve = _Curve(reference, other, disparity, valid, window)
@@ -170,4 +170,51 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
         return None
     if abs(vertex - fine[lowest]) > 0.1:  # a lopsided curve: its lowest sample is the better estimate
         vertex = float(fine[lowest])
-    return RowOffset(float(np.clip(vertex, -ROW_OFFSET_LIMIT, ROW_OFFSET_LIMIT)), curve.pixels)
+    if abs(vertex) > ROW_OFFSET_LIMIT:  # still falling at the end of the search: farther off than it looks
+        return None
+    return RowOffset(float(vertex), curve.pixels)
+
+
+#: the views' drift is measured on this many columns of the problem (triggers of a line-scan stack) at most,
+#: the middle of the image: a drift of the transport is the same along the whole capture
+DRIFT_SPAN = 1000
+
+
+@dataclass(frozen=True)
+class ViewDrift:
+    """How far each view of a multi-view match lies across the epipolar lines from the reference.
+
+    ``offsets_px``: per view (in the order given), px across the epipolar lines, measured on the widest view
+    on each side of the reference (None: not measured, or nothing to measure from);
+    ``per_baseline_px``: the least-squares slope of the offsets against the views' baselines, px per unit
+    baseline (a transport direction turned by α in the plane of the belt moves view k by b_k·unit·tan α)."""
+
+    offsets_px: tuple[float | None, ...]
+    per_baseline_px: float | None
+
+
+def view_drift(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
+               valid: np.ndarray, *, window: tuple[int, int] = (9, 7)) -> ViewDrift:
+    """The offset across the epipolar lines of the widest view on each side, at the matched ``disparity`` × its
+    baseline.
+
+    Images and maps in the problem's frame (rows are the epipolar lines; a vertical stack transposed), cut to
+    the middle DRIFT_SPAN columns. A diagnostic: a rectified line-scan stack whose views drift across the belt
+    in proportion to their baselines was rectified with a transport direction that is not the rig's."""
+    w = disparity.shape[1]
+    a = max(0, (w - DRIFT_SPAN) // 2)
+    cut = np.s_[:, a: a + DRIFT_SPAN]
+    ref = np.ascontiguousarray(reference[cut])
+    # the widest view on each side: the drift is proportional to the baseline, so they carry it best
+    outer = {int(np.argmin(baselines)), int(np.argmax(baselines))}
+    offsets = []
+    for k, (other, baseline) in enumerate(zip(others, baselines)):
+        found = None if k not in outer else row_offset(ref, np.ascontiguousarray(other[cut]),
+                                                        disparity[cut] * np.float32(baseline), valid[cut],
+                                                        window=window)
+        offsets.append(None if found is None else round(found.offset_px, 4))
+    known = [(b, o) for b, o in zip(baselines, offsets) if o is not None]
+    if not known:
+        return ViewDrift(tuple(offsets), None)
+    b, o = np.array(known).T
+    return ViewDrift(tuple(offsets), round(float(np.sum(b * o) / np.sum(b * b)), 5))
