@@ -52,12 +52,12 @@ def _newly_clipped(image, changed) -> float:
     return float(np.mean(after & ~before))
 
 
-def _check(left, right, truth, mask, change, largest, cost="census"):
+def _check(left, right, truth, mask, change, largest, cost="census", align_rows=True):
     changed = change(right)
     clipped = _newly_clipped(right, changed)
     if clipped > CLIPPED:  # see above: reported in the test summary, measured in the benchmark
         pytest.skip(f"{change.name} saturates {100 * clipped:.0f} % of this right view's pixels")
-    params = MatchParameters(min_disparity=0, max_disparity=largest, cost=cost)
+    params = MatchParameters(min_disparity=0, max_disparity=largest, cost=cost, align_rows=align_rows)
     base = bad1(match_pair(left, right, params).disparity, truth, mask)
     moved = bad1(match_pair(left, changed, params).disparity, truth, mask)
     assert abs(moved - base) <= 1.0, f"{change.name}: {base:.2f} → {moved:.2f}"
@@ -99,7 +99,9 @@ def test_auto_cost_tells_cameras_that_disagree_on_grey_levels():
 @pytest.mark.shared_data
 @pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
 def test_another_cameras_grey_levels_barely_move_bad1_on_motorcycle(change):
-    _check(*_motorcycle(), change, 269)  # calib.txt: ndisp = 270
+    # calib.txt: ndisp = 270. The cost alone, on the rows as given: re-aligned (test_alignment.py) every match of
+    # Motorcycle runs twice, and this test's 16 matches took 50 s of the suite's 10 minutes
+    _check(*_motorcycle(), change, 269, align_rows=False)
 
 
 def test_the_clipping_rule_tells_saturating_changes_apart():
