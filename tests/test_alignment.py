@@ -231,7 +231,8 @@ def test_the_views_of_a_stack_drift_in_proportion_to_their_baselines():
                          MatchParameters(min_disparity=0, max_disparity=5, disparity_step=0.1))
     drift = result.view_drift
     # each offset to the measure's precision on a synthetic pair (0.05 px, the tests above)
-    assert drift.offsets_px[0] == pytest.approx(-2 * c, abs=0.05) and drift.offsets_px[3] == pytest.approx(2 * c, abs=0.05)
+    assert drift.offsets_px[0] == pytest.approx(-2 * c, abs=0.05)
+    assert drift.offsets_px[3] == pytest.approx(2 * c, abs=0.05)
     assert drift.offsets_px[1] is None and drift.offsets_px[2] is None  # only the outer views are measured
     assert drift.per_baseline_px == pytest.approx(c, abs=0.025)
 

@@ -3,8 +3,8 @@
 A real rig's rectification is never exact: the Middlebury 2014 pairs, rectified from their calibration as a
 user's rig would be, are a fifth of a pixel apart vertically (Motorcycle: 0.22 px measured), and a fraction of
 a pixel costs a matcher more than any of its parameters: Motorcycle's dense bad-1 is 7.85 % as given and
-4.83 % matched at its measured offset; Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM compares pixels on the same row only, so it
-cannot absorb the offset, and nothing in its output says it is there.
+4.83 % matched at its measured offset; Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM
+compares pixels on the same row only, so it cannot absorb the offset, and nothing in its output says it is there.
 
 The offset is measured with the matcher's own evidence: at the disparities of a first match, the mean census
 distance between the reference and the other view resampled o px down its columns is smallest at the true
@@ -140,8 +140,9 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
     Images on the 8-bit scale as matched (H, W) or (H, W, 3); ``disparity`` px of the reference's pixels
     (x_other = x − d), ``valid`` where it passed the matcher's checks. None where fewer than ``min_pixels``
     matched pixels can be used, where moving the view does not change their distances (no texture), or where
-    the best alignment lies beyond ROW_OFFSET_LIMIT: there is nothing to measure from. The measure first looks at ±0.2 px; only a pair
-    whose rows are off goes on to the wider search (up to ROW_OFFSET_LIMIT) and the fine fit.
+    the best alignment lies beyond ROW_OFFSET_LIMIT: there is nothing to measure from. The measure first looks
+    at ±0.2 px; only a pair whose rows are off goes on to the wider search (up to ROW_OFFSET_LIMIT) and the
+    fine fit.
     """
     curve = _Curve(reference, other, disparity, valid, window)
     if curve.pixels < min_pixels:
