@@ -138,7 +138,7 @@ def test_masks_move_with_the_view():
 def test_motorcycle_is_matched_at_its_rows_offset():
     """Middlebury 2014's pairs are rectified from the calibration as a user's rig is (the "imperfect" version,
     PROVENANCE.md): Motorcycle's views are about 0.25 px apart vertically. Dense bad-1 on the non-occluded
-    pixels against its ground truth: 7.85 % as given, 4.8 % matched at the measured offset (docs/benchmarks.md,
+    pixels against its ground truth: 7.85 % as given, 4.65 % matched at the measured offset (docs/benchmarks.md,
     OpenCV SGBM-HH 14.6 % in the same benchmark)."""
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
@@ -267,3 +267,50 @@ def test_a_stack_rectified_with_a_turned_transport_is_pointed_out(tmp_path):
         else:
             assert drift == pytest.approx(0.1, abs=0.01)
             assert "across the belt" in done.output and "Calibrate it again" in done.output
+
+
+@pytest.fixture(scope="module")
+def rectified_chessboard_pairs(tmp_path_factory):
+    """Three pairs of the OpenCV stereo chessboard set (Bouguet's rig), calibrated from all 13 and rectified."""
+    from click.testing import CliRunner
+
+    from ici_cli.cli.main import cli
+
+    folder = shared_dataset("opencv_stereo_chessboard")
+    out = tmp_path_factory.mktemp("chessboard")
+    runner = CliRunner()
+    done = runner.invoke(cli, ["calibrate", "stereo", "--camera", f"left={folder}/left*.jpg", "--camera",
+                               f"right={folder}/right*.jpg", "--inner-corners", "9x6", "--square-mm", "30", "-o",
+                               str(out / "calib.json")])
+    assert done.exit_code == 0, done.output
+    done = runner.invoke(cli, ["rectify", "--calib", str(out / "calib.json"), "--camera",
+                               f"left={folder}/left{{01,06,14}}.jpg", "--camera",
+                               f"right={folder}/right{{01,06,14}}.jpg", "-o", str(out / "rect")])
+    if done.exit_code != 0:  # no brace globs: one pattern per camera
+        done = runner.invoke(cli, ["rectify", "--calib", str(out / "calib.json"), "--camera",
+                                   f"left={folder}/left0[16].jpg", "--camera", f"right={folder}/right0[16].jpg",
+                                   "-o", str(out / "rect")])
+    assert done.exit_code == 0, done.output
+    return sorted((out / "rect" / "main" / "left").glob("*.png"))
+
+
+@pytest.mark.shared_data
+def test_the_offset_of_a_real_rectified_pair_is_the_boards_own(rectified_chessboard_pairs):
+    """Real pairs rectified from their calibration: the measure (from the whole scene) agrees within 0.1 px with
+    the mean row difference of the board's 54 corners in the two views (OpenCV's detection). Moved 0.6 px down by
+    hand, the right view is matched 0.6 px further down than as rectified (within 0.1 px)."""
+    from ici_cli.calibrate.boards import Chessboard
+    from ici_cli.io.images import read_image
+
+    board = Chessboard((9, 6), 30.0)
+    for left_path in rectified_chessboard_pairs:
+        left = read_image(left_path)
+        right = read_image(left_path.parent.parent / "right" / left_path.name.replace("left", "right"))
+        a, b = board.detect(left), board.detect(right)
+        corners = float(np.mean(b.pixels[:, 1] - a.pixels[:, 1]))  # + = the right view sees the board lower
+        largest = 16 * int(np.ceil((np.max(a.pixels[:, 0] - b.pixels[:, 0]) + 32) / 16)) - 1
+        params = MatchParameters(min_disparity=0, max_disparity=largest)
+        given = match_pair(left, right, params)
+        assert given.row_offset_measured_px == pytest.approx(corners, abs=0.1), left_path.name
+        moved = match_pair(left, resample_rows(right, -0.6), params)  # its row y now shows the row y − 0.6
+        assert moved.row_offset_px == pytest.approx(given.row_offset_measured_px + 0.6, abs=0.1), left_path.name

@@ -66,7 +66,7 @@ HELP = {
     "opencv_mode": "OpenCV backend: sgbm, hh, 3way or hh4.",
     "block_size": "OpenCV backend: SGBM block size (odd).",
     "align_rows": "Pairs: measure how far the views' rows are apart at the first match (no rectification is exact: "
-                  "0.22 px gave Middlebury's Motorcycle 1.6× the errors) and, from 0.15 px, match again with the "
+                  "0.26 px gave Middlebury's Motorcycle 1.7× the errors) and, from 0.15 px, match again with the "
                   "second view moved by that much (the manifest's row_offset_px).",
     "bit_depth": "Significant bits of the grey values (8 to 16); 0 = detect: uint8 is 8 bits, 16-bit files take "
                  "the smallest of 8/10/12/14/16 bits that holds their largest value, floats in 0..1 are × 255.",

@@ -275,19 +275,29 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
 
     start = time.perf_counter()
     applied, measured = 0.0, None
+    before = None  # (applied, residual) of the round before
     for _ in range(ALIGNMENT_ROUNDS):
         offset = row_offset(reference, resample_rows(other, applied) if applied else other,
                             result.disparity, result.valid, window=tuple(params.census_window))
         if offset is None:
             break
-        measured = offset.offset_px if measured is None else measured
-        if abs(offset.offset_px) < (REALIGNMENT_TOLERANCE if applied else ROW_OFFSET_TOLERANCE):
+        residual = offset.offset_px
+        measured = residual if measured is None else measured
+        if abs(residual) < (REALIGNMENT_TOLERANCE if applied else ROW_OFFSET_TOLERANCE):
             break
-        trial = applied + offset.offset_px
+        trial = applied + residual
+        if before is not None and before[1] != residual:
+            # a match made at the wrong offset leans towards it, so each measure falls short by a share that
+            # stays about the same: the secant through the last two rounds finds where the residual is zero
+            # (a chessboard pair moved by 0.6 px: measures 0.27, 0.13, 0.06 one after the other)
+            slope = (residual - before[1]) / (applied - before[0])
+            if -1.0 <= slope <= -0.2:
+                trial = applied - residual / slope
         moved = Masks(masks.reference, resample_mask_rows(masks.other, trial)) if masks is not None else None
         again = _matched(matcher, reference, resample_rows(other, trial), params, moved)
         if _mean_cost(again) >= _mean_cost(result):
             break
+        before = (applied, residual)
         result, applied = again, trial
     result.timings_s["row_alignment"] = round(time.perf_counter() - start, 4)
     result.row_offset_px = round(applied, 3)

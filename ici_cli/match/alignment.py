@@ -1,9 +1,9 @@
 """The residual offset of a rectified pair across its epipolar lines, measured from the match itself.
 
 A real rig's rectification is never exact: the Middlebury 2014 pairs, rectified from their calibration as a
-user's rig would be, are a fifth of a pixel apart vertically (Motorcycle: 0.22 px measured), and a fraction of
+user's rig would be, are a quarter of a pixel apart vertically (Motorcycle: 0.26 px measured), and a fraction of
 a pixel costs a matcher more than any of its parameters: Motorcycle's dense bad-1 is 7.85 % as given and
-4.83 % matched at its measured offset; Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM
+4.65 % matched at its measured offset; Teddy shifted by 0.15 px loses 1.3 points (docs/benchmarks.md). SGM
 compares pixels on the same row only, so it cannot absorb the offset, and nothing in its output says it is there.
 
 The offset is measured with the matcher's own evidence: at the disparities of a first match, the mean census
@@ -86,6 +86,8 @@ def resample_mask_rows(mask: np.ndarray | None, offset: float) -> np.ndarray | N
 
 #: the measure uses every this-many-th row (census words of those rows only)
 ROW_STRIDE = 3
+#: px: the columns beside a pixel's matched one that its distance may also come from
+SLIDE = (-1, 0, 1)
 
 
 class _Curve:
@@ -98,7 +100,7 @@ class _Curve:
         self.other = census_image(other)
         h, w = self.other.shape
         ry = window[1] // 2 + int(np.ceil(ROW_OFFSET_LIMIT)) + 3  # the census window and the resampling taps
-        rx = window[0] // 2
+        rx = window[0] // 2 + max(abs(dx) for dx in SLIDE)
         self.listed = np.arange(ry, h - ry, ROW_STRIDE)
         d = disparity[self.listed]
         known = valid[self.listed] & np.isfinite(d)
@@ -122,8 +124,15 @@ class _Curve:
         offset = round(float(offset), 4)
         if offset not in self.values:
             moved = resample_rows(self.other, offset) if offset else self.other
-            bits = census_transform(moved, self.window, rows=self.listed)[self.rows, self.target]
-            self.values[offset] = float(np.mean(np.bitwise_count(np.bitwise_xor(self.reference_bits, bits))))
+            words = census_transform(moved, self.window, rows=self.listed)
+            # each pixel's best of its matched column and the two beside it: where the views are offset, a match
+            # on a slanted edge slides along the edge to make up for it, and its own column would favour the
+            # offset it was matched at
+            distance = None
+            for dx in SLIDE:
+                d = np.bitwise_count(np.bitwise_xor(self.reference_bits, words[self.rows, self.target + dx]))
+                distance = d if distance is None else np.minimum(distance, d)
+            self.values[offset] = float(np.mean(distance))
         return self.values[offset]
 
 
