@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from ici_cli.match import MatchParameters, match_pair
-from ici_cli.match.alignment import ROW_OFFSET_TOLERANCE, lanczos_weights, resample_rows, row_offset
+from ici_cli.lanczos import lanczos_weights
+from ici_cli.match.alignment import ROW_OFFSET_TOLERANCE, resample_rows, row_offset
 
 from conftest import REPO, shared_dataset
 
@@ -49,7 +50,7 @@ def test_resampling_rows_follows_the_lanczos_definition():
     assert np.allclose(resample_rows(image, 2.0)[:-2], image[2:], atol=1e-4)
     assert np.allclose(resample_rows(image, -3.0)[3:], image[:-3], atol=1e-4)
     # a fractional one: the 6 taps of Lanczos-3 around y + offset, written out
-    weights = lanczos_weights(0.3)
+    weights = lanczos_weights(0.3, 3)[:, 0]
     for y in range(5, 30):
         expected = sum(w * image[y + 1 + t] for w, t in zip(weights, range(-2, 4)))
         assert resample_rows(image, 1.3)[y] == pytest.approx(expected, abs=1e-3)

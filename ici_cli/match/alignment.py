@@ -41,14 +41,6 @@ class RowOffset:
     pixels: int  # matched pixels the measure used
 
 
-def lanczos_weights(fraction: float, lobes: int = 3) -> np.ndarray:
-    """The 2·lobes taps of a Lanczos kernel for a sample ``fraction`` (0 ≤ f < 1) past tap 0, at taps
-    −lobes+1 … lobes, normalised to sum 1 (a constant stays constant)."""
-    taps = np.arange(-lobes + 1, lobes + 1) - fraction
-    weights = np.sinc(taps) * np.sinc(taps / lobes)
-    return weights / weights.sum()
-
-
 def resample_rows(image: np.ndarray, offset: float) -> np.ndarray:
     """``image`` sampled ``offset`` px further down every column (Lanczos-3, rows beyond the edges
     replicated), in its own dtype: row y of the result is row y + offset of the image.
@@ -57,8 +49,10 @@ def resample_rows(image: np.ndarray, offset: float) -> np.ndarray:
     remap would interpolate every pixel from a 2-D map, 10× slower)."""
     import cv2
 
+    from ici_cli.lanczos import lanczos_weights
+
     whole = int(np.floor(offset))
-    weights = lanczos_weights(offset - whole)
+    weights = lanczos_weights(offset - whole, 3)[:, 0]
     lobes = weights.size // 2
     h = image.shape[0]
     pad = lobes + abs(whole) + 1

@@ -147,9 +147,9 @@ def plan(cam: MultiLineScanCamera, *, reference_view: int | None = None, calibra
 def lanczos4_weights(fractions: np.ndarray) -> np.ndarray:
     """(8, n) float32 weights of the Lanczos kernel (a = 4) for samples at ``floor + fractions`` (n,), taps at
     floor − 3 … floor + 4, normalised to sum 1 as OpenCV's INTER_LANCZOS4 does."""
-    distance = np.arange(-3, 5)[:, None] - np.asarray(fractions, np.float64)[None, :]
-    weights = np.sinc(distance) * np.sinc(distance / 4)
-    return (weights / weights.sum(axis=0)).astype(np.float32)
+    from ici_cli.lanczos import lanczos_weights
+
+    return lanczos_weights(fractions, 4).astype(np.float32)
 
 
 @dataclass
