@@ -274,11 +274,10 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
     from ici_cli.match.alignment import ROW_OFFSET_TOLERANCE, resample_mask_rows, resample_rows, row_offset
 
     start = time.perf_counter()
-    applied, measured = 0.0, None
+    applied, measured, current = 0.0, None, other  # current: the other view moved by what is applied
     before = None  # (applied, residual) of the round before
     for _ in range(ALIGNMENT_ROUNDS):
-        offset = row_offset(reference, resample_rows(other, applied) if applied else other,
-                            result.disparity, result.valid, window=tuple(params.census_window))
+        offset = row_offset(reference, current, result.disparity, result.valid, window=tuple(params.census_window))
         if offset is None:
             break
         residual = offset.offset_px
@@ -294,11 +293,12 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
             if -1.0 <= slope <= -0.2:
                 trial = applied - residual / slope
         moved = Masks(masks.reference, resample_mask_rows(masks.other, trial)) if masks is not None else None
-        again = _matched(matcher, reference, resample_rows(other, trial), params, moved)
+        view = resample_rows(other, trial)
+        again = _matched(matcher, reference, view, params, moved)
         if _mean_cost(again) >= _mean_cost(result):
             break
         before = (applied, residual)
-        result, applied = again, trial
+        result, applied, current = again, trial, view
     result.timings_s["row_alignment"] = round(time.perf_counter() - start, 4)
     result.row_offset_px = round(applied, 3)
     result.row_offset_measured_px = None if measured is None else round(measured, 3)
