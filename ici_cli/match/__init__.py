@@ -368,7 +368,7 @@ def _view_drift(reference, others, baselines, result: MatchResult, params: Match
 
     def problem(image):
         image = image[part]
-        return transpose_image(image) if transpose else image
+        return transpose_image(image) if transpose else np.ascontiguousarray(image)
 
     drift = view_drift(problem(reference), [problem(o) for o in others], list(baselines), problem(result.disparity),
                        problem(result.valid), window=tuple(params.census_window))

@@ -202,19 +202,15 @@ def view_drift(reference: np.ndarray, others: list[np.ndarray], baselines: list[
     """The offset across the epipolar lines of the widest view on each side, at the matched ``disparity`` × its
     baseline.
 
-    Images and maps in the problem's frame (rows are the epipolar lines; a vertical stack transposed), cut to
-    the middle DRIFT_SPAN columns. A diagnostic: a rectified line-scan stack whose views drift across the belt
-    in proportion to their baselines was rectified with a transport direction that is not the rig's."""
-    w = disparity.shape[1]
-    a = max(0, (w - DRIFT_SPAN) // 2)
-    cut = np.s_[:, a: a + DRIFT_SPAN]
-    ref = np.ascontiguousarray(reference[cut])
+    Images and maps in the problem's frame (rows are the epipolar lines; a vertical stack transposed), the part
+    to measure from (the matcher's caller cuts the middle DRIFT_SPAN columns before it transposes). A diagnostic:
+    a rectified line-scan stack whose views drift across the belt in proportion to their baselines was rectified
+    with a transport direction that is not the rig's."""
     # the widest view on each side: the drift is proportional to the baseline, so they carry it best
     outer = {int(np.argmin(baselines)), int(np.argmax(baselines))}
     offsets = []
     for k, (other, baseline) in enumerate(zip(others, baselines)):
-        found = None if k not in outer else row_offset(ref, np.ascontiguousarray(other[cut]),
-                                                        disparity[cut] * np.float32(baseline), valid[cut],
+        found = None if k not in outer else row_offset(reference, other, disparity * np.float32(baseline), valid,
                                                         window=window)
         offsets.append(None if found is None else round(found.offset_px, 4))
     known = [(b, o) for b, o in zip(baselines, offsets) if o is not None]
