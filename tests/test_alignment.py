@@ -242,7 +242,8 @@ def test_a_stack_rectified_with_a_turned_transport_is_pointed_out(tmp_path):
     """The sample capture rectified with its calibration's transport turned by 0.1° in the belt's plane (a camera
     knocked after calibration): `ici match --views` measures 0.1° from the views' drift across the belt and warns;
     rectified with the true calibration, it measures under 0.005° and says nothing (sample_data/ici: the
-    simulator's true parameters)."""
+    simulator's true parameters). The true one is matched without --vertical: a stack `ici rectify` wrote is
+    matched along its triggers whether the flag is given or not."""
     from click.testing import CliRunner
 
     from ici_cli.cli.main import cli
@@ -259,10 +260,13 @@ def test_a_stack_rectified_with_a_turned_transport_is_pointed_out(tmp_path):
         done = runner.invoke(cli, ["rectify", str(sample / "capture.tif"), "--calib", str(calib), "-o",
                                    str(tmp_path / f"r_{name}")])
         assert done.exit_code == 0, done.output
-        done = runner.invoke(cli, ["match", "--views", str(tmp_path / f"r_{name}" / "rectified.tif"), "--vertical",
+        flags = ["--vertical"] if name == "turned" else []
+        done = runner.invoke(cli, ["match", "--views", str(tmp_path / f"r_{name}" / "rectified.tif"), *flags,
                                    "--height-range-mm", "-0.5,3", "-o", str(tmp_path / f"m_{name}")])
         assert done.exit_code == 0, done.output
-        drift = json.loads((tmp_path / f"m_{name}" / "manifest.json").read_text())["results"]["transport_drift_deg"]
+        manifest = json.loads((tmp_path / f"m_{name}" / "manifest.json").read_text())
+        drift = manifest["results"]["transport_drift_deg"]
+        assert manifest["parameters"]["vertical"] is True
         if name == "true":
             assert abs(drift) < 0.005 and "across the belt" not in done.output
         else:

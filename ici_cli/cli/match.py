@@ -118,7 +118,8 @@ def _write_result(out, result) -> dict:
 @click.option("--backend", type=click.Choice(["numpy", "opencv"]), default="numpy", help="Matcher implementation.")
 @click.option("--vertical", is_flag=True,
               help="The pair (or the views) are stacked vertically: the other camera is below the reference "
-                   "(y_other = y_ref − d); matched by transposing.")
+                   "(y_other = y_ref − d); matched by transposing. Implied for a stack `ici rectify` wrote "
+                   "(its views shift along the triggers).")
 @click.option("--views", "views", type=str, default=None,
               help="Match several views along one axis instead of a pair: a multi-page TIFF, folder or glob.")
 @click.option("--reference", "reference_index", type=int, default=None,
@@ -182,6 +183,12 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         inputs = expand_inputs(views)
         found = read_rectified_sidecar(inputs[0]) if len(inputs) == 1 else None  # (path, contents) of rectified.json
         sidecar = found[1] if found else None
+        if sidecar is not None and "height_per_disparity_mm" in sidecar and not vertical:
+            # a stack `ici rectify` made from a line-scan capture shifts along its triggers (its rows) whatever the
+            # rig: matched along its columns instead it gave heights without meaning and no warning
+            vertical = True
+            parameters["vertical"] = True
+            parameters["vertical_from"] = str(found[0])
         offsets = None
         if baselines not in (None, "regular"):
             try:

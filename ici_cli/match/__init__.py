@@ -358,13 +358,14 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
 
 def _view_drift(reference, others, baselines, result: MatchResult, params: MatchParameters, transpose: bool):
     """The views' offsets across the epipolar lines (ici_cli.match.alignment.view_drift), measured on the middle
-    of the problem's columns, cut before a vertical stack is transposed (a long capture is never copied whole)."""
+    DRIFT_SPAN rows of the images, the triggers of a line-scan stack in either orientation (cut before a vertical
+    stack is transposed: a long capture is never copied whole, and a drift of the transport is the same all
+    along it)."""
     from ici_cli.match.alignment import DRIFT_SPAN, view_drift
 
     start = time.perf_counter()
-    length = reference.shape[0 if transpose else 1]
-    a = max(0, (length - DRIFT_SPAN) // 2)
-    part = np.s_[a: a + DRIFT_SPAN] if transpose else np.s_[:, a: a + DRIFT_SPAN]
+    a = max(0, (reference.shape[0] - DRIFT_SPAN) // 2)
+    part = np.s_[a: a + DRIFT_SPAN]
 
     def problem(image):
         image = image[part]

@@ -179,8 +179,8 @@ def row_offset(reference: np.ndarray, other: np.ndarray, disparity: np.ndarray, 
     return RowOffset(float(vertex), curve.pixels)
 
 
-#: the views' drift is measured on this many columns of the problem (triggers of a line-scan stack) at most,
-#: the middle of the image: a drift of the transport is the same along the whole capture
+#: the views' drift is measured on this many rows of the images (triggers of a line-scan stack) at most, the
+#: middle of the capture: a drift of the transport is the same along the whole capture
 DRIFT_SPAN = 1000
 
 
@@ -203,7 +203,7 @@ def view_drift(reference: np.ndarray, others: list[np.ndarray], baselines: list[
     baseline.
 
     Images and maps in the problem's frame (rows are the epipolar lines; a vertical stack transposed), the part
-    to measure from (the matcher's caller cuts the middle DRIFT_SPAN columns before it transposes). A diagnostic:
+    to measure from (the matcher's caller cuts the middle DRIFT_SPAN triggers before it transposes). A diagnostic:
     a rectified line-scan stack whose views drift across the belt in proportion to their baselines was rectified
     with a transport direction that is not the rig's."""
     # the widest view on each side: the drift is proportional to the baseline, so they carry it best
