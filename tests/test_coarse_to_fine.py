@@ -247,9 +247,11 @@ def test_heights_in_mm_become_the_stacks_disparities(tmp_path, sample_stack):
     (["PAIR", "--height-range-mm", "0,1"], "need --views"),
     (["--height-range-mm", "0,1", "--min-disparity", "0"], "not both"),
     (["--height-range-mm", "1"], "expected H0,H1"),
+    # no range at all: the pairs' default (0 … 63 px, whole px) is 0 … 160 mm in 2.5 mm labels on this rig
+    ([], "needs the heights to search: --height-range-mm"),
 ])
 def test_height_options_refuse_what_they_cannot_do(tmp_path, sample_stack, args, message):
-    if args[0] == "PAIR":
+    if args and args[0] == "PAIR":
         args = [str(sample_stack), str(sample_stack), *args[1:]]
     else:
         args = ["--views", str(sample_stack), "--vertical", *args]

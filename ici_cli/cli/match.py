@@ -226,6 +226,13 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                 raise InputError(str(exc), path=found[0]) from exc
             values.update(min_disparity=round(low, 6), max_disparity=round(high, 6), disparity_step=round(step, 7))
             parameters.update(height_range_mm=list(heights), height_step_um=step_um)
+        elif geometry.height_per_disparity_mm is not None and not _given(ctx, "min_disparity", "max_disparity"):
+            # the pairs' default range (0 … 63 px, whole px) means 0 … 160 mm in labels of 2.5 mm on the sample's
+            # rig: a height map quantised to the label, 10 times slower than the heights the part has
+            per = sum(abs(v) for v in geometry.height_per_disparity_mm) / len(geometry.height_per_disparity_mm)
+            raise InputError("a rectified line-scan stack needs the heights to search: --height-range-mm H0,H1 (mm "
+                             f"above the stage, e.g. -0.5,3), or --min/--max-disparity and --disparity-step in px "
+                             f"of its unit disparity ({per:.4g} mm of height each)", path=views)
         parameters.update(reference_view=geometry.reference_view, view_baselines=list(geometry.offsets))
     params = MatchParameters(**values)
     parameters.update(values)
