@@ -41,7 +41,8 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
     widest = max(abs(float(b)) for b in baselines)
     rows_all = np.arange(height, dtype=np.float64)[:, None]
     columns = np.arange(width, dtype=np.float64)[None, :]
-    for r0 in range(0, height, step):
+
+    def block(r0):
         r1 = min(height, r0 + step)
         d = np.where(np.isfinite(disparity[r0:r1]), disparity[r0:r1], 0.0).astype(np.float64)
         # the band of view rows this block's samples reach (its own rows for displacements along columns)
@@ -66,6 +67,15 @@ def all_in_focus(stack: np.ndarray, disparity: np.ndarray, baselines, reference:
             value[outside] = np.nan
             samples[i] = value
         out[r0:r1] = median_of_views(samples)
+
+    # blocks in threads (OpenCV's remap and NumPy's element-wise work release the GIL): each writes its own rows,
+    # so the texture is the same for any number of threads
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ici_cli.threads import worker_threads
+
+    with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
+        list(pool.map(block, range(0, height, step)))
     return out
 
 
