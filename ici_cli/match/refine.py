@@ -11,20 +11,31 @@ import numpy as np
 from ici_cli.levels import as_uint8
 
 
-def _label_index(total: np.ndarray, label: np.ndarray) -> np.ndarray:
-    """Flat indices (H, W) into a C-ordered volume (H, D, W) of label ``label`` (H, W) at each pixel: one index
-    array for a plain take or assignment, where take_along_axis and put_along_axis build broadcast index grids
-    on every call."""
-    h, labels, w = total.shape
-    rows = np.arange(h, dtype=np.intp)[:, None] * (labels * w) + np.arange(w, dtype=np.intp)[None, :]
-    return rows + label.astype(np.intp) * w
+def _flat(volume: np.ndarray) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """A 1-D view of the memory a volume (H, D, W) spans, and the volume's strides in elements: a C-ordered
+    volume or a view of one (the padded volume of a left-right check), which take_along_axis and
+    put_along_axis would otherwise read and write through broadcast index grids built on every call (a tenth
+    of a pair's match on Teddy)."""
+    size = volume.itemsize
+    strides = tuple(s // size for s in volume.strides)
+    if volume.size == 0 or min(strides) < 0 or any(s % size for s in volume.strides):
+        raise ValueError("a volume with negative or uneven strides")
+    span = sum((n - 1) * s for n, s in zip(volume.shape, strides)) + 1
+    return np.lib.stride_tricks.as_strided(volume, shape=(span,), strides=(size,)), strides
+
+
+def _label_index(strides: tuple[int, int, int], label: np.ndarray) -> np.ndarray:
+    """Flat indices (H, W) into :func:`_flat`'s view of a volume (H, D, W) with these element ``strides``, of
+    label ``label`` (H, W) at each pixel."""
+    h, w = label.shape
+    rows = np.arange(h, dtype=np.intp)[:, None] * strides[0] + np.arange(w, dtype=np.intp)[None, :] * strides[2]
+    return rows + label.astype(np.intp) * strides[1]
 
 
 def costs_at(volume: np.ndarray, label: np.ndarray) -> np.ndarray:
     """The volume's (H, D, W) value at label ``label`` (H, W) of each pixel."""
-    if not volume.flags.c_contiguous:  # (the padded volume of a left-right check is a view)
-        return np.take_along_axis(volume, label[:, None, :], axis=1)[:, 0, :]
-    return volume.reshape(-1)[_label_index(volume, label)]
+    flat, strides = _flat(volume)
+    return flat[_label_index(strides, label)]
 
 
 def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
@@ -34,29 +45,14 @@ def second_best(total: np.ndarray, best: np.ndarray) -> np.ndarray:
     over the labels does the work of a loop.
     """
     labels = total.shape[1]
-    neighbours = [np.clip(best + k, 0, labels - 1) for k in (-1, 0, 1)]
-    if total.flags.c_contiguous:
-        flat, index = total.reshape(-1), [_label_index(total, label) for label in neighbours]
-
-        def take(i):
-            return flat[i]
-
-        def put(i, values):
-            flat[i] = values
-    else:  # a view (the padded volume of a left-right check): put_along_axis writes through it
-        index = [label[:, None, :] for label in neighbours]
-
-        def take(i):
-            return np.take_along_axis(total, i, axis=1)
-
-        def put(i, values):
-            np.put_along_axis(total, i, values, axis=1)
-    kept = [take(i) for i in index]
+    flat, strides = _flat(total)
+    index = [_label_index(strides, np.clip(best + k, 0, labels - 1)) for k in (-1, 0, 1)]
+    kept = [flat[i] for i in index]
     for i in index:
-        put(i, np.iinfo(np.int16).max)
+        flat[i] = np.iinfo(np.int16).max
     out = np.min(total, axis=1)
     for i, values in zip(index, kept):
-        put(i, values)
+        flat[i] = values
     return out
 
 
