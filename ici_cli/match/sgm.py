@@ -136,13 +136,22 @@ _BLOCK = 64  # columns transposed at a time for the column sweeps
 def _column_block(costs: np.ndarray, x0: int, x1: int) -> np.ndarray:
     """Columns x0..x1 of an (H, D, W) volume as a (x1 − x0, D, H) block, one label plane at a time
     (OpenCV's cache-blocked transpose is 3× NumPy's strided copy)."""
-    import cv2
-
     h, labels, _ = costs.shape
     block = np.empty((x1 - x0, labels, h), costs.dtype)
     for d in range(labels):
-        block[:, d, :] = cv2.transpose(np.ascontiguousarray(costs[:, d, x0:x1]))
+        _transpose_into(costs[:, d, x0:x1], block[:, d, :])
     return block
+
+
+def _transpose_into(plane: np.ndarray, out: np.ndarray) -> None:
+    """``out`` = the transpose of ``plane``, both 2-D views whose rows may lie apart in memory (a label plane of
+    a volume): OpenCV reads and writes such rows in place, where a contiguous copy of the plane first made the
+    column sweeps' transposes 5× slower (3.7 against 0.5 ms per block of 64 columns on Teddy)."""
+    import cv2
+
+    written = cv2.transpose(plane, dst=out)
+    if not np.shares_memory(written, out):  # an OpenCV that would not write into the view: copy its result
+        out[...] = written
 
 
 def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np.ndarray | None) -> np.ndarray:
@@ -170,7 +179,7 @@ def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np
 def _transpose_int16(plane: np.ndarray) -> np.ndarray:
     import cv2
 
-    return cv2.transpose(np.ascontiguousarray(plane))
+    return cv2.transpose(plane)  # (rows apart in memory are read in place, see _transpose_into)
 
 
 def _row_sweeps(costs: np.ndarray, total: np.ndarray, shifts, penalties: SgmPenalties,
