@@ -18,7 +18,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import best_of, table  # noqa: E402
+from benchmarks.common import best_of_interleaved, table  # noqa: E402
 
 DATA = Path(os.environ.get("ICI_SHARED_DATA", ROOT.parent / "shared" / "data"))
 V2 = {"tsukuba": 16, "venus": 8, "teddy": 4, "cones": 4}  # GT scale (PROVENANCE.md)
@@ -219,13 +219,14 @@ def speed(repeats: int) -> str:
         return "Speed: skipped, no Teddy"
     _, left, right, _, _, largest = pairs["teddy"]
 
-    ours = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)), repeats)
-    cv = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
-                                                              refinement="parabola", align_rows=False),
-                                    backend="opencv"), repeats)
-    unaligned = best_of(lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
-                                                                     align_rows=False)), repeats)
-    return (f"Speed on Teddy (450×375, disparities 0 … {largest}, 8 paths), best of {repeats} in the same run: "
+    ours, cv, unaligned = best_of_interleaved([
+        lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest)),
+        lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest,
+                                                        refinement="parabola", align_rows=False), backend="opencv"),
+        lambda: match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=largest, align_rows=False)),
+    ], repeats)
+    return (f"Speed on Teddy (450×375, disparities 0 … {largest}, 8 paths), best of {repeats} rounds that run "
+            f"each in turn: "
             f"ici {ours:.3f} s, OpenCV SGBM-HH {cv:.3f} s, ratio {ours / cv:.2f}× (target ≤ 3×); "
             f"ici --no-align-rows {unaligned:.3f} s ({unaligned / cv:.2f}×: the rows' measure is the difference)")
 
@@ -239,6 +240,8 @@ def main() -> None:
     some = pairs if not quick else pairs[:2]
     sections = [accuracy(pairs), rows(pairs), radiometric(some), radiometric(some, cost="census"), subpixel(),
                 confidence(pairs), speed(3 if quick else 7)]
+    if "--only-speed" in sys.argv:
+        sections = [speed(15)]
     if "--only-rows" in sys.argv:
         sections = [rows(pairs), speed(7)]
     if "--only-confidence" in sys.argv:

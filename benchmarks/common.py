@@ -43,6 +43,19 @@ def best_of(function: Callable, repeats: int) -> float:
     return min(times)
 
 
+def best_of_interleaved(functions: list[Callable], repeats: int) -> list[float]:
+    """The shortest wall-clock time (s) of each function over ``repeats`` rounds that call every one in turn:
+    a slow minute of the machine (this one's speed moves by ±25 % from minute to minute) then falls on all
+    of them, not on whichever was timed in it."""
+    times = [[] for _ in functions]
+    for _ in range(repeats):
+        for function, taken in zip(functions, times):
+            start = time.perf_counter()
+            function()
+            taken.append(time.perf_counter() - start)
+    return [min(taken) for taken in times]
+
+
 def table(headers: list[str], rows: list[list]) -> str:
     """A Markdown table."""
     lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
