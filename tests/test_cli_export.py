@@ -76,6 +76,27 @@ def test_a_pixel_without_confidence_counts_as_confidence_0(tmp_path, rectified_r
     assert counts == {0.0: 240 * 320, 0.01: 210 * 320}
 
 
+def test_the_pixels_a_match_filled_are_left_out_unless_asked_for(tmp_path, rectified_rig):
+    """`ici match` fills its invalid pixels (valid.tif 0) from their neighbours: a guess, not a measurement, so the
+    point cloud and depth map leave them out by default and keep them with --keep-filled."""
+
+    calib, f = rectified_rig
+    disparity = np.full((240, 320), 20.0, np.float32)
+    match = _match_dir(tmp_path / "m", disparity)
+    valid = np.full(disparity.shape, 255, np.uint8)
+    valid[:, :40] = 0  # an occlusion the match filled
+    write_map(match / "valid.tif", valid)
+    counts = {}
+    for flags in ([], ["--keep-filled"]):
+        out = tmp_path / ("kept" if flags else "measured")
+        result = run("--json", "export-pointcloud", match, "--calib", calib, *flags, "-o", out)
+        assert result.exit_code == 0, result.output
+        counts[bool(flags)] = json.loads(result.output)["results"]["points"]
+        depth = read_map(out / "depth.tif")
+        assert np.isfinite(depth[:, :40]).all() == bool(flags) and np.isfinite(depth[:, 40:]).all()
+    assert counts == {False: 240 * 280, True: 240 * 320}
+
+
 def _rectified_sample(tmp_path):
     """A small simulated line-scan capture rectified into tmp_path/r: (its folder, the stack's triggers and width)."""
     from ici_cli.io.atomic import OutputFolder
@@ -189,12 +210,18 @@ def test_an_ideal_parallel_rig_exports_without_rectifying(tmp_path):
     truth = read_map(sample / "ground_truth" / "depth_reference.tif")
     for folder, pair in (("f", "horizontal"), ("v", "vertical")):
         _invoke("export-pointcloud", tmp_path / folder, "--calib", sample / "calibration.json", "--pair", pair,
-                "-o", tmp_path / f"p{folder}")
+                "--keep-filled", "-o", tmp_path / f"p{folder}")
         depth = read_map(tmp_path / f"p{folder}" / "depth.tif")
         known = np.isfinite(depth) & np.isfinite(truth) & (truth > 0)
         relative = np.abs(depth[known] - truth[known]) / truth[known]
         assert known.mean() > 0.9
         assert np.median(relative) < 0.005, pair
+        # by default only what the match (or a fused pair) measured: its valid.tif
+        _invoke("export-pointcloud", tmp_path / folder, "--calib", sample / "calibration.json", "--pair", pair,
+                "-o", tmp_path / f"m{folder}")
+        measured = read_map(tmp_path / folder / "valid.tif") > 0
+        assert np.array_equal(np.isfinite(read_map(tmp_path / f"m{folder}" / "depth.tif")), measured)
+        assert 0.7 < measured.mean() < 1.0, folder
 
 
 def test_a_rig_that_needs_rectifying_is_not_taken_as_parallel():

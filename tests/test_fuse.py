@@ -150,6 +150,26 @@ def _match_dir(folder, disparity, score, *, vertical=None):
     return folder
 
 
+def test_a_fused_value_is_measured_where_the_pair_it_came_from_passed_its_checks():
+    """valid.tif of a fusion: a value taken from one pair is measured where that pair's checks passed, an average of
+    agreeing pairs where one of them did; a pixel both pairs filled stays a guess (left out of point clouds)."""
+    from ici_cli.fuse import measured
+
+    shape = (4, 6)
+    checked_h = np.ones(shape, bool)
+    checked_h[:, :2] = False  # the horizontal pair filled columns 0–1
+    checked_v = np.ones(shape, bool)
+    checked_v[:, 1:3] = False  # the vertical pair filled columns 1–2
+    pairs = [PairMaps("h", np.zeros(shape), np.zeros(shape), "horizontal", checked_h),
+             PairMaps("v", np.zeros(shape), np.zeros(shape), "vertical", checked_v)]
+    source = np.array([[0, 0, 0, 1, 1, 2]] * 4)  # from h, h, h, v, v, averaged
+    expected = np.array([[False, False, True, True, True, True]] * 4)
+    assert np.array_equal(measured(pairs, source), expected)
+    source = np.full(shape, 2)  # everywhere averaged: column 1 was filled by both
+    assert np.array_equal(measured(pairs, source)[0], [True, False, True, True, True, True])
+    assert measured([pairs[0], PairMaps("v", np.zeros(shape), np.zeros(shape), "vertical")], source) is None
+
+
 def test_cli_scales_by_the_baseline_ratio_and_transposes_back(tmp_path):
     rng = np.random.default_rng(0)
     truth = rng.uniform(10, 20, (48, 64))  # horizontal pair's units (B = 120 mm)

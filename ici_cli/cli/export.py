@@ -55,6 +55,9 @@ def _rectified_calibrated(match: Path, stack: str | None) -> bool:
 @click.option("--format", "fmt", type=click.Choice(["ply", "pcd"]), default="ply", help="Point cloud format.")
 @click.option("--ascii", "ascii_", is_flag=True, help="Write ASCII instead of binary.")
 @click.option("--min-confidence", type=float, default=0.0, help="Drop points whose confidence is below this (0..1).")
+@click.option("--keep-filled", is_flag=True,
+              help="Also export the pixels the match filled from their neighbours (0 in its valid.tif): guesses "
+                   "where the views disagreed or one of them did not see the point, not measurements.")
 @click.option("--voxel-mm", type=float, default=0.0, help="Voxel downsampling size in mm (0 = off).")
 @click.option("--outliers", type=ListOf(float), default=None,
               help="Statistical outlier removal: NEIGHBOURS,STD_RATIO (e.g. 20,2).")
@@ -63,7 +66,7 @@ def _rectified_calibrated(match: Path, stack: str | None) -> bool:
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @overwrite_option
 @click.pass_context
-def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, stack, fmt, ascii_, min_confidence, voxel_mm,
+def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, stack, fmt, ascii_, min_confidence, keep_filled, voxel_mm,
                       outliers, spacing_mm, outdir, overwrite):
     """Turn a disparity map (an `ici match` output folder) into a point cloud and a depth or height map.
 
@@ -88,8 +91,11 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
     line_scan = bool(calibration.line_scan_cameras) and pair is None and not calibration.rigs
     if outliers is not None and len(outliers) != 2:
         raise click.BadParameter("expected NEIGHBOURS,STD_RATIO", param_hint="--outliers")
+    # a match that wrote valid.tif filled its invalid pixels from their neighbours: those are not exported unless
+    # asked for (a point cloud of guesses at occlusions and mismatches is silently wrong geometry)
+    validity = None if keep_filled or not (match / "valid.tif").is_file() else match / "valid.tif"
     inputs = [match / "disparity.tif", match / "confidence.tif", Path(calib_path)] + \
-        [Path(p) for p in (image, stack) if p]
+        [Path(p) for p in (image, stack, validity) if p]
 
     def work(out, manifest):
         disparity = read_map(match / "disparity.tif")
@@ -99,6 +105,12 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
         # a NaN confidence counts as 0 (kept at the default threshold 0): one comparison, no NaN-free copy
         keep = ~(confidence < min_confidence) if min_confidence <= 0 else confidence >= min_confidence
         results = {}
+        if validity is not None:
+            measured = read_map(validity) > 0
+            if measured.shape != disparity.shape:
+                raise InputError(f"valid.tif is {measured.shape} but disparity is {disparity.shape}", path=match)
+            results["filled_left_out"] = int(np.count_nonzero(keep & ~measured))
+            keep &= measured
         with manifest.stage("points"):
             if line_scan:
                 from ici_cli.heights import CHUNK_POINTS, check_disparity_width, line_scan_surface, surfaces_height_map
@@ -229,11 +241,14 @@ def export_pointcloud(ctx, match_dir, calib_path, pair, rig_name, frame, image, 
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
                               parameters={"pair": pair, "rig": rig_name, "frame": frame, "format": fmt, "ascii": ascii_,
-                                          "min_confidence": min_confidence, "voxel_mm": voxel_mm,
+                                          "min_confidence": min_confidence, "keep_filled": keep_filled,
+                                          "voxel_mm": voxel_mm,
                                           "outliers": outliers, "spacing_mm": spacing_mm}, inputs=inputs, work=work)
     res = summary["results"]
     lines = ([f"{outdir}: up to date (same inputs and parameters)"] if summary["status"] == "skipped" else
-             [f"exported {res['points']} points ({res['mode']}) into {outdir}"]
+             [f"exported {res['points']} points ({res['mode']}) into {outdir}"
+              + (f", {res['filled_left_out']} pixels the match filled left out (--keep-filled keeps them)"
+                 if res.get("filled_left_out") else "")]
              + ([f"  height map {res['height_map']['size'][0]}×{res['height_map']['size'][1]} cells of "
                  f"{res['height_map']['spacing_mm']:.4g} mm"] if "height_map" in res else []))
     emit(ctx, summary, lines)

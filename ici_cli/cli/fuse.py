@@ -8,7 +8,8 @@ transposed) is transposed back. Disparities are brought into the first pair's un
 Writes OUTDIR/disparity.tif (first pair's units, px, NaN = invalid), confidence.tif (0..1), score.tif (the
 final score), fault_<pair>.tif per pair (methods ``evidence`` and ``fault``), risk_<pair>.tif and texture_<pair>.tif
 (``evidence``), source.tif (uint8: the index in ``--pairs`` each pixel came from, N = an average of agreeing pairs,
-255 = invalid), colour previews of the disparity and of every intermediate map, and manifest.json.
+255 = invalid), valid.tif (255 where the value rests on a pixel that passed its pair's checks, when every pair
+has a valid.tif), colour previews of the disparity and of every intermediate map, and manifest.json.
 """
 
 from __future__ import annotations
@@ -173,7 +174,7 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
         inputs.append(Path(reference_path))
 
     def work(out, manifest):
-        from ici_cli.fuse import fuse as fuse_maps
+        from ici_cli.fuse import fuse as fuse_maps, measured
         from ici_cli.io.images import write_tiff
         from ici_cli.io.maps import write_map, write_preview
 
@@ -197,6 +198,9 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
                        "matching cost of the pairs taken, lower is better")
             write_map(out.path("score.tif"), fused.score, metadata={"meaning": meaning})
             write_tiff(out.path("source.tif"), np.where(fused.source < 0, 255, fused.source).astype(np.uint8))
+            checked = measured(pairs, fused.source)
+            if checked is not None:  # as `ici match` writes it: `ici export-pointcloud` leaves the rest out
+                write_tiff(out.path("valid.tif"), checked.astype(np.uint8) * 255)
             write_preview(out.path("disparity.png"), fused.disparity)
             for pair, fault in fused.fault_scores.items():
                 write_map(out.path(f"fault_{pair}.tif"), fault, metadata={"meaning": "epipolar fault score"})
@@ -219,6 +223,7 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
             "valid_percent": round(100 * float(finite.mean()), 2),
             "taken_percent": {p: round(100 * float((fused.source == i).mean()), 2) for i, p in enumerate(names)},
             "averaged_percent": round(100 * float((fused.source == len(names)).mean()), 2),
+            "measured_percent": None if checked is None else round(100 * float(checked.mean()), 2),
         }
 
     summary = run_into_folder(ctx, outdir=Path(outdir), overwrite=overwrite,
@@ -226,7 +231,9 @@ def fuse(ctx, match_dirs, calib_path, rig_name, pair_names, method, reference_pa
                               inputs=inputs, work=work)
     res = summary["results"]
     lines = ([f"{outdir}: up to date (same inputs and parameters)"] if summary["status"] == "skipped" else
-             [f"fused {len(names)} pairs ({method}) into {outdir}: {res['valid_percent']} % valid; taken from "
+             [f"fused {len(names)} pairs ({method}) into {outdir}: {res['valid_percent']} % valid"
+              + (f" ({res['measured_percent']} % measured, the rest filled)" if res.get("measured_percent") is not None
+                 else "") + "; taken from "
               + ", ".join(f"{p} {v} %" for p, v in res["taken_percent"].items())
               + f", averaged {res['averaged_percent']} %"])
     if summary["status"] != "skipped":

@@ -190,6 +190,19 @@ def _check(pairs: list[PairMaps]) -> tuple[int, int]:
     return shape
 
 
+def measured(pairs: list[PairMaps], source: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool: where the fused value rests on a measurement, i.e. the pair it was taken from passed its
+    matcher's checks there (an average of agreeing pairs: at least one of them did). Elsewhere the value is one
+    a matcher filled in from its neighbours in every pair it came from. None where a pair's checks are unknown."""
+    if any(p.checked is None for p in pairs):
+        return None
+    out = np.zeros(source.shape, bool)
+    for i, p in enumerate(pairs):
+        out |= (source == i) & p.checked
+    out |= (source == len(pairs)) & np.logical_or.reduce([p.checked for p in pairs])
+    return out
+
+
 def _finish(disparity, score, source, faults, confidence=None) -> FusedMaps:
     invalid = ~np.isfinite(disparity)
     score = np.where(invalid, np.nan, score).astype(np.float32)
