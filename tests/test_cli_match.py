@@ -144,3 +144,20 @@ def test_swapped_views_or_a_cut_range_are_pointed_out(pair):
     assert "largest disparity searched (5 px)" in short.output
     right = run("match", pair / "left.png", pair / "right.png", "-o", pair / "right", "--max-disparity", 31)
     assert right.exit_code == 0 and "WARNING" not in right.output, right.output
+
+
+def test_a_pair_mostly_nearer_than_the_range_is_pointed_out(tmp_path):
+    """Most of the scene (its left three quarters) nearer than the range searched: the wrong matches spread over the
+    range instead of piling at its end, but most pixels fail the left-right check (measured: 36 % valid
+    over 0 … 20 px, 84 % over 0 … 40 px with these views), and the match says so."""
+    truth = np.full((96, 200), 30.0, np.float32)
+    truth[:, 150:] = 12.0  # the rest within the range
+    left, right = _warp_pair(truth, seed=3)
+    write_image(tmp_path / "left.png", left)
+    write_image(tmp_path / "right.png", right)
+    short = run("match", tmp_path / "left.png", tmp_path / "right.png", "-o", tmp_path / "short", "--max-disparity", 20)
+    assert short.exit_code == 0, short.output
+    assert "of the pixels passed the left-right and uniqueness checks" in short.output
+    assert "0 … 20 px: raise --max-disparity" in short.output and "left.png, " in short.output
+    whole = run("match", tmp_path / "left.png", tmp_path / "right.png", "-o", tmp_path / "whole", "--max-disparity", 40)
+    assert whole.exit_code == 0 and "WARNING" not in whole.output, whole.output

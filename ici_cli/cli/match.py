@@ -267,6 +267,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                               heights=heights)
         if views is None:
             _warn_if_rows_apart(result, inputs=f"{left}, {right}", vertical=vertical)
+            _warn_if_mostly_invalid(result, params, inputs=f"{left}, {right}")
         else:
             # the angle needs the stack's own baselines (in its unit_px), not ones given with --baselines
             drift = _transport_drift(result, sidecar if baselines is None else None, inputs=str(views))
@@ -324,6 +325,21 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights) -> None:
     else:
         log.warning(start + f"largest disparity searched ({params.max_disparity:g} px): nearer parts of the scene "
                             "may need a larger --max-disparity")
+
+
+def _warn_if_mostly_invalid(result, params, *, inputs: str) -> None:
+    """A warning when most of a pair's pixels failed the checks (left-right, uniqueness), whatever piles where:
+    a scene nearer than the range searched spreads its wrong matches over the whole range."""
+    from ici_cli.match.validity import MOSTLY_INVALID_SHARE
+
+    valid = float(result.valid.mean())
+    if valid >= MOSTLY_INVALID_SHARE:
+        return
+    log.warning(f"{inputs}: only {100 * valid:.0f} % of the pixels passed the left-right and uniqueness checks (the "
+                "rest is filled from their neighbours): a scene nearer than the disparities searched "
+                f"({params.min_disparity:g} … {params.max_disparity:g} px: raise --max-disparity), views that are not "
+                "rectified or are swapped (the reference is the left view, or the upper with --vertical), or large "
+                "areas without texture give that")
 
 
 #: px: rows this far apart are a rectification to look at, not only noise it leaves

@@ -179,6 +179,11 @@ SUSPECT_END_SHARE = 0.1
 #: … except at a pair's disparity 0, where a far background rightly lies, unless fewer than this share of the
 #: pixels are valid (those pairs: 64–96 %; swapped 15 %)
 SUSPECT_VALID_SHARE = 0.6
+#: a pair where fewer than this share of the pixels pass the checks was matched over a range that misses much of
+#: the scene, unrectified, or swapped: the real pairs here pass 64–96 % (Piano under other lighting the lowest);
+#: a chessboard pair of OpenCV's stereo set (left01), its board at ~100 px, matched over 0 … 63 px: 25 % (over
+#: 0 … 159 px 37 %: a fifth of that scene has no texture)
+MOSTLY_INVALID_SHARE = 0.4
 
 
 def range_end_shares(disparity: np.ndarray, low: float, high: float, step: float) -> tuple[float, float]:
