@@ -51,6 +51,23 @@ def test_no_fill_leaves_nan_where_invalid(pair):
     assert np.array_equal(np.isfinite(disparity), valid)
 
 
+def test_a_stack_clamped_at_the_smallest_disparity_is_pointed_out(tmp_path):
+    """A light field's disparities go below 0 (HCI antinous: 65 % of its pixels, behind the focal plane). A stack
+    has no left-right check whose failures would tell a clamped scene from a far background, so a stack matched
+    from 0 px with most of it at −1.5 px says so; matched from −4 px it does not."""
+    truth = np.full((48, 128), -1.5, np.float32)
+    views = [_warp_pair(truth * b, seed=12)[1] if b else _warp_pair(truth, seed=12)[0] for b in (-1, 0, 1, 2)]
+    write_tiff(tmp_path / "views.tif", np.stack(views))
+    common = ["match", "--views", tmp_path / "views.tif", "--reference", 1, "--max-disparity", 4,
+              "--disparity-step", 0.25]
+    clamped = run(*common, "--min-disparity", 0, "-o", tmp_path / "clamped")
+    assert clamped.exit_code == 0, clamped.output
+    assert "lie at the smallest disparity searched (0 px), clamped there" in clamped.output
+    assert "views.tif" in clamped.output
+    whole = run(*common, "--min-disparity", -4, "-o", tmp_path / "whole")
+    assert whole.exit_code == 0 and "WARNING" not in whole.output, whole.output
+
+
 def test_views_stack(tmp_path):
     truth = np.full((48, 128), 1.5, np.float32)
     views = [_warp_pair(truth * b, seed=12)[1] if b else _warp_pair(truth, seed=12)[0] for b in (-1, 0, 1, 2)]

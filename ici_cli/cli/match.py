@@ -264,7 +264,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         if heights is not None:  # the heights at the range's smallest and largest disparity
             heights = sorted(heights, reverse=bool(sum(geometry.height_per_disparity_mm) < 0))
         _warn_if_out_of_range(result, params, inputs=f"{left}, {right}" if views is None else str(views),
-                              heights=heights)
+                              heights=heights, views=views is not None)
         if views is None:
             _warn_if_rows_apart(result, inputs=f"{left}, {right}", vertical=vertical)
             _warn_if_mostly_invalid(result, params, inputs=f"{left}, {right}")
@@ -295,17 +295,19 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
     emit(ctx, summary, lines)
 
 
-def _warn_if_out_of_range(result, params, *, inputs: str, heights) -> None:
+def _warn_if_out_of_range(result, params, *, inputs: str, heights, views: bool = False) -> None:
     """A warning when many pixels lie at one end of the range searched: the scene's disparities lie beyond it, or
     the two views are swapped (which makes them negative). ``heights``: (height at the smallest disparity, at
-    the largest) in mm for a line-scan stack matched in heights, else None."""
+    the largest) in mm for a line-scan stack matched in heights, else None; ``views``: a stack, not a pair."""
     from ici_cli.match.validity import SUSPECT_END_SHARE, SUSPECT_VALID_SHARE, range_end_shares
 
     valid = float(result.valid.mean())
     low, high = range_end_shares(result.disparity, params.min_disparity, params.max_disparity, params.disparity_step)
     # a pair's far background (the sky, a distant wall) lies at disparity 0 and rightly piles up there when the
-    # range starts at 0: there only a low share of valid pixels (the left-right check failing) says "swapped"
-    far_background = heights is None and params.min_disparity <= 0 and valid >= SUSPECT_VALID_SHARE
+    # range starts at 0: there only a low share of valid pixels (the left-right check failing) says "swapped". A
+    # stack's matches have no left-right check to fail (a light field matched from 0 px: 66 % of HCI antinous,
+    # behind its focal plane, clamped at 0 with 99.7 % valid), so a stack gets the warning in any case
+    far_background = not views and heights is None and params.min_disparity <= 0 and valid >= SUSPECT_VALID_SHARE
     share, end = max((0.0 if far_background else low, "low"), (high, "high"))
     if share <= SUSPECT_END_SHARE:
         return
@@ -318,6 +320,10 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights) -> None:
         else:
             log.warning(start + f"highest height searched ({height:g} mm), clamped there: parts of the scene may lie "
                                 "above it; raise the second value of --height-range-mm")
+    elif end == "low" and views:
+        log.warning(start + f"smallest disparity searched ({params.min_disparity:g} px), clamped there: a far "
+                            "background rightly lies at 0 px, but a light field's disparities go below 0 (points "
+                            "behind its focal plane); give a --min-disparity below the scene's")
     elif end == "low":
         log.warning(start + f"smallest disparity searched ({params.min_disparity:g} px) and {100 * valid:.0f} % are "
                             "valid: are the two views swapped (the reference must be the left, or the upper with "
