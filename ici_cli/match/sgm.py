@@ -103,10 +103,12 @@ class _Sweep:
         # NumPy's minimum against a scalar skips its SIMD loop (10× slower here): use a full array
         self.p2 = np.full(self.state.shape, p2, np.uint8)
 
-    def step(self, cost: np.ndarray, p2: np.ndarray | None) -> np.ndarray:
+    def step(self, cost: np.ndarray | tuple[np.ndarray, np.ndarray], p2: np.ndarray | None) -> np.ndarray:
         """Advance every path by one step; returns the (n, D, N) path costs of this step (uint8).
 
-        The returned array is the live state: read it before the next call to ``advance``.
+        ``cost``: the (D, N) slice every path consumes, or a pair of slices for the two halves of the paths
+        (the forward and the backward sweep of a column walk, advanced together). The returned array is the
+        live state: read it before the next call to ``advance``.
         """
         state, minimum, spread = self.state, self.minimum, self.spread
         np.min(state, axis=1, keepdims=True, out=minimum)
@@ -115,7 +117,12 @@ class _Sweep:
         np.add(state, self.p1, out=spread)
         np.minimum(state[:, 1:], spread[:, :-1], out=state[:, 1:])
         np.minimum(state[:, :-1], spread[:, 1:], out=state[:, :-1])
-        np.add(state, cost, out=state)
+        if isinstance(cost, tuple):
+            half = self.n // 2
+            np.add(state[:half], cost[0], out=state[:half])
+            np.add(state[half:], cost[1], out=state[half:])
+        else:
+            np.add(state, cost, out=state)
         return state
 
     def advance(self) -> None:
@@ -157,22 +164,32 @@ def _transpose_into(plane: np.ndarray, out: np.ndarray) -> None:
 def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np.ndarray | None) -> np.ndarray:
     """Paths with x-component ±1: sweep the columns forwards and backwards; returns their sum (W, D, H).
 
-    The sweeps read the volume in transposed blocks of columns (B, D, H), where a column is a
-    contiguous (D, H) slab; a transposed copy of the whole volume would cost another byte per cell.
+    The forward and the backward sweep advance together, one state for both (step i consumes column i forwards
+    and column W − 1 − i backwards): each step is then one set of NumPy calls on twice the paths, where two
+    sweeps paid each call's fixed cost twice on states of a few thousand cells. The sums are integers and the
+    same in either order. The sweeps read the volume in transposed blocks of columns (B, D, H), where a column
+    is a contiguous (D, H) slab; a transposed copy of the whole volume would cost another byte per cell.
     """
     h, labels, w = costs.shape
+    n = len(shifts)
     sums = np.zeros((w, labels, h), np.int16)
-    starts = list(range(0, w, _BLOCK))
-    for reverse in (False, True):
-        sweep = _Sweep(shifts, labels, h, penalties.p1, penalties.p2)
-        p2 = _edge_penalties(image, shifts, True, reverse, penalties)
-        for x0 in (reversed(starts) if reverse else starts):
-            x1 = min(x0 + _BLOCK, w)
-            block = _column_block(costs, x0, x1)
-            for x in (range(x1 - 1, x0 - 1, -1) if reverse else range(x0, x1)):
-                state = sweep.step(block[x - x0], None if p2 is None else p2[x])
-                sums[x] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
-                sweep.advance()
+    sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, h, penalties.p1, penalties.p2)
+    p2 = [_edge_penalties(image, shifts, True, reverse, penalties) for reverse in (False, True)]
+    blocks: list[tuple[int, np.ndarray] | None] = [None, None]  # (first column, block) of each direction
+
+    def column(direction: int, x: int) -> np.ndarray:
+        x0 = x - x % _BLOCK
+        if blocks[direction] is None or blocks[direction][0] != x0:
+            blocks[direction] = (x0, _column_block(costs, x0, min(x0 + _BLOCK, w)))
+        return blocks[direction][1][x - x0]
+
+    for i in range(w):
+        forward, backward = i, w - 1 - i
+        penalty = None if p2[0] is None else np.concatenate([p2[0][forward], p2[1][backward]])
+        state = sweep.step((column(0, forward), column(1, backward)), penalty)
+        sums[forward] += state[0] if n == 1 else state[:n].sum(axis=0, dtype=np.int16)
+        sums[backward] += state[n] if n == 1 else state[n:].sum(axis=0, dtype=np.int16)
+        sweep.advance()
     return sums
 
 
