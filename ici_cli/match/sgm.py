@@ -201,15 +201,19 @@ def _transpose_int16(plane: np.ndarray) -> np.ndarray:
 
 def _row_sweeps(costs: np.ndarray, total: np.ndarray, shifts, penalties: SgmPenalties,
                 image: np.ndarray | None) -> None:
-    """Paths with y-component ±1: sweep the rows of (H, D, W) volumes downwards and upwards."""
+    """Paths with y-component ±1: sweep the rows of (H, D, W) volumes downwards and upwards, the two together in
+    one state as the column sweeps do (step i consumes row i downwards and row H − 1 − i upwards)."""
     h, labels, w = costs.shape
-    for reverse in (False, True):
-        sweep = _Sweep(shifts, labels, w, penalties.p1, penalties.p2)
-        p2 = _edge_penalties(image, shifts, False, reverse, penalties)
-        for y in (range(h - 1, -1, -1) if reverse else range(h)):
-            state = sweep.step(costs[y], None if p2 is None else p2[y])
-            total[y] += state[0] if sweep.n == 1 else state.sum(axis=0, dtype=np.int16)
-            sweep.advance()
+    n = len(shifts)
+    sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, w, penalties.p1, penalties.p2)
+    p2 = [_edge_penalties(image, shifts, False, reverse, penalties) for reverse in (False, True)]
+    for i in range(h):
+        down, up = i, h - 1 - i
+        penalty = None if p2[0] is None else np.concatenate([p2[0][down], p2[1][up]])
+        state = sweep.step((costs[down], costs[up]), penalty)
+        total[down] += state[0] if n == 1 else state[:n].sum(axis=0, dtype=np.int16)
+        total[up] += state[n] if n == 1 else state[n:].sum(axis=0, dtype=np.int16)
+        sweep.advance()
 
 
 @dataclass
