@@ -178,3 +178,10 @@ def test_a_pair_mostly_nearer_than_the_range_is_pointed_out(tmp_path):
     assert "0 … 20 px: raise --max-disparity" in short.output and "left.png, " in short.output
     whole = run("match", tmp_path / "left.png", tmp_path / "right.png", "-o", tmp_path / "whole", "--max-disparity", 40)
     assert whole.exit_code == 0 and "WARNING" not in whole.output, whole.output
+    # a reference mostly masked out (no data there) is not a failed match: the share is of the pixels with data
+    mask = np.zeros(truth.shape, np.uint8)
+    mask[:, 150:] = 255
+    write_image(tmp_path / "mask.png", mask)
+    masked = run("match", tmp_path / "left.png", tmp_path / "right.png", "--mask-left", tmp_path / "mask.png", "-o",
+                 tmp_path / "masked", "--max-disparity", 40)
+    assert masked.exit_code == 0 and "passed the left-right" not in masked.output, masked.output

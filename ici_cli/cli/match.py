@@ -336,9 +336,16 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights, views: bool =
 def _warn_if_mostly_invalid(result, params, *, inputs: str) -> None:
     """A warning when most of a pair's pixels failed the checks (left-right, uniqueness), whatever piles where:
     a scene nearer than the range searched spreads its wrong matches over the whole range."""
-    from ici_cli.match.validity import MOSTLY_INVALID_SHARE
+    import numpy as np
 
-    valid = float(result.valid.mean())
+    from ici_cli.match.validity import BIT, MOSTLY_INVALID_SHARE
+
+    # of the pixels with data: a reference masked out (--mask-left) is not a failure of the match
+    considered = (np.ones(result.valid.shape, bool) if result.validity is None
+                  else (result.validity & BIT["masked_reference"]) == 0)
+    if not considered.any():
+        return
+    valid = float(result.valid[considered].mean())
     if valid >= MOSTLY_INVALID_SHARE:
         return
     log.warning(f"{inputs}: only {100 * valid:.0f} % of the pixels passed the left-right and uniqueness checks (the "
