@@ -103,12 +103,12 @@ class _Sweep:
         # NumPy's minimum against a scalar skips its SIMD loop (10× slower here): use a full array
         self.p2 = np.full(self.state.shape, p2, np.uint8)
 
-    def step(self, cost: np.ndarray | tuple[np.ndarray, np.ndarray], p2: np.ndarray | None) -> np.ndarray:
+    def step(self, costs: tuple[np.ndarray, np.ndarray], p2: np.ndarray | None) -> np.ndarray:
         """Advance every path by one step; returns the (n, D, N) path costs of this step (uint8).
 
-        ``cost``: the (D, N) slice every path consumes, or a pair of slices for the two halves of the paths
-        (the forward and the backward sweep of a column walk, advanced together). The returned array is the
-        live state: read it before the next call to ``advance``.
+        ``costs``: the (D, N) slices the two halves of the paths consume (the forward and the backward walk,
+        advanced together, :func:`_both_ways`). The returned array is the live state: read it before the next
+        call to ``advance``.
         """
         state, minimum, spread = self.state, self.minimum, self.spread
         np.min(state, axis=1, keepdims=True, out=minimum)
@@ -117,12 +117,9 @@ class _Sweep:
         np.add(state, self.p1, out=spread)
         np.minimum(state[:, 1:], spread[:, :-1], out=state[:, 1:])
         np.minimum(state[:, :-1], spread[:, 1:], out=state[:, :-1])
-        if isinstance(cost, tuple):
-            half = self.n // 2
-            np.add(state[:half], cost[0], out=state[:half])
-            np.add(state[half:], cost[1], out=state[half:])
-        else:
-            np.add(state, cost, out=state)
+        half = self.n // 2
+        np.add(state[:half], costs[0], out=state[:half])
+        np.add(state[half:], costs[1], out=state[half:])
         return state
 
     def advance(self) -> None:
@@ -171,10 +168,7 @@ def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np
     is a contiguous (D, H) slab; a transposed copy of the whole volume would cost another byte per cell.
     """
     h, labels, w = costs.shape
-    n = len(shifts)
     sums = np.zeros((w, labels, h), np.int16)
-    sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, h, penalties.p1, penalties.p2)
-    p2 = [_edge_penalties(image, shifts, True, reverse, penalties) for reverse in (False, True)]
     blocks: list[tuple[int, np.ndarray] | None] = [None, None]  # (first column, block) of each direction
 
     def column(direction: int, x: int) -> np.ndarray:
@@ -183,14 +177,27 @@ def _column_sweeps(costs: np.ndarray, shifts, penalties: SgmPenalties, image: np
             blocks[direction] = (x0, _column_block(costs, x0, min(x0 + _BLOCK, w)))
         return blocks[direction][1][x - x0]
 
-    for i in range(w):
-        forward, backward = i, w - 1 - i
+    _both_ways(column, sums, shifts, labels, h, penalties,
+               [_edge_penalties(image, shifts, True, reverse, penalties) for reverse in (False, True)])
+    return sums
+
+
+def _both_ways(slice_at, sums: np.ndarray, shifts, labels: int, length: int, penalties: SgmPenalties,
+               p2: list[np.ndarray | None]) -> None:
+    """Walk paths of the given ``shifts`` forwards and backwards together over the ``len(sums)`` slices of a
+    volume: step i consumes ``slice_at(0, i)`` forwards and ``slice_at(1, n − 1 − i)`` backwards ((D, ``length``)
+    each) and adds each walk's path costs into ``sums`` at the slice it consumed. ``p2``: the edge-adapted P2 of
+    each walk ((n_slices, paths, length) uint8, :func:`_edge_penalties`) or None."""
+    n = len(shifts)
+    count = len(sums)
+    sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, length, penalties.p1, penalties.p2)
+    for i in range(count):
+        forward, backward = i, count - 1 - i
         penalty = None if p2[0] is None else np.concatenate([p2[0][forward], p2[1][backward]])
-        state = sweep.step((column(0, forward), column(1, backward)), penalty)
+        state = sweep.step((slice_at(0, forward), slice_at(1, backward)), penalty)
         sums[forward] += state[0] if n == 1 else state[:n].sum(axis=0, dtype=np.int16)
         sums[backward] += state[n] if n == 1 else state[n:].sum(axis=0, dtype=np.int16)
         sweep.advance()
-    return sums
 
 
 def _transpose_int16(plane: np.ndarray) -> np.ndarray:
@@ -204,16 +211,8 @@ def _row_sweeps(costs: np.ndarray, total: np.ndarray, shifts, penalties: SgmPena
     """Paths with y-component ±1: sweep the rows of (H, D, W) volumes downwards and upwards, the two together in
     one state as the column sweeps do (step i consumes row i downwards and row H − 1 − i upwards)."""
     h, labels, w = costs.shape
-    n = len(shifts)
-    sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, w, penalties.p1, penalties.p2)
-    p2 = [_edge_penalties(image, shifts, False, reverse, penalties) for reverse in (False, True)]
-    for i in range(h):
-        down, up = i, h - 1 - i
-        penalty = None if p2[0] is None else np.concatenate([p2[0][down], p2[1][up]])
-        state = sweep.step((costs[down], costs[up]), penalty)
-        total[down] += state[0] if n == 1 else state[:n].sum(axis=0, dtype=np.int16)
-        total[up] += state[n] if n == 1 else state[n:].sum(axis=0, dtype=np.int16)
-        sweep.advance()
+    _both_ways(lambda direction, y: costs[y], total, shifts, labels, w, penalties,
+               [_edge_penalties(image, shifts, False, reverse, penalties) for reverse in (False, True)])
 
 
 @dataclass
