@@ -1,6 +1,7 @@
 """10-, 12-, 16-bit and float images give the result of their 8-bit equivalent: pairs (both backends),
-stacks (``--views``) and the line-scan chain end to end. Industrial cameras write these depths into 16-bit
-files; read as stored, every grey-level constant of the matcher (0..255) is wrong by the factor."""
+stacks (``--views``) and the line-scan chain end to end; and a grey view beside a colour one gives the result of
+two grey views. Industrial cameras write these depths into 16-bit files; read as stored, every grey-level
+constant of the matcher (0..255) is wrong by the factor."""
 
 from __future__ import annotations
 
@@ -92,6 +93,24 @@ def test_every_depth_of_teddy_matches_like_8_bits(tmp_path, backend):
         manifest = json.loads((tmp_path / name / "manifest.json").read_text())
         expected = {"10-bit": 10, "12-bit": 12, "16-bit": 16, "float": 8}[name]
         assert summary["results"]["bit_depth"] == manifest["results"]["bit_depth"] == expected
+
+
+@pytest.mark.shared_data
+def test_a_grey_view_beside_a_colour_view_matches_like_two_grey_views(tmp_path):
+    """A monochrome camera beside a colour one: the colour view is compared by its luma (it was a crash)."""
+    import cv2
+
+    folder = shared_dataset("middlebury_v2") / "teddy"
+    grey = {side: _store(tmp_path / f"{side}.png", cv2.cvtColor(read_image(folder / f"im{side}.png"),
+                                                                cv2.COLOR_RGB2GRAY)) for side in "LR"}
+    scores = {}
+    for name, left, right in (("grey", grey["L"], grey["R"]), ("grey-colour", grey["L"], folder / "imR.png"),
+                              ("colour-grey", folder / "imL.png", grey["R"])):
+        run("match", left, right, "--max-disparity", 59, "-o", tmp_path / name)
+        scores[name] = _bad1(tmp_path / name / "disparity.tif", folder)
+    assert scores["grey"] < 6.5  # the bound of the other Teddy tests (published SGM on the Middlebury v2 table: 6.02 %)
+    for name in ("grey-colour", "colour-grey"):
+        assert abs(scores[name] - scores["grey"]) <= 0.3, (name, scores)
 
 
 def test_views_of_every_depth_match_like_8_bits(tmp_path):

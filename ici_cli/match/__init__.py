@@ -226,6 +226,7 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
         reference, other = transpose_image(reference), transpose_image(other)
         masks = masks.transposed() if masks is not None else None
     check_pair(reference, other, params)
+    reference, other = _same_channels(reference, other)
     levels = grey_levels([reference, other], bits=params.bit_depth)
     reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
     params = concrete_cost(params, reference, [other])
@@ -237,6 +238,20 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
     return _transposed_back(result) if transpose else result
+
+
+def _same_channels(reference: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A grey view and a colour view (a monochrome camera beside a colour one): the colour view as its luma,
+    so that both are compared on the same grey levels."""
+    from ici_cli.match.costs import grey
+
+    def luma(image):  # in the image's own type and scale (its bit depth is read from it)
+        value = grey(image)
+        return value if np.issubdtype(image.dtype, np.floating) else np.rint(value).astype(image.dtype)
+
+    if reference.ndim == other.ndim:
+        return reference, other
+    return (luma(reference), other) if reference.ndim == 3 else (reference, luma(other))
 
 
 def _matched(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
