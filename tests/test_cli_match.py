@@ -163,6 +163,15 @@ def test_swapped_views_or_a_cut_range_are_pointed_out(pair):
     assert right.exit_code == 0 and "WARNING" not in right.output, right.output
 
 
+def test_the_same_image_twice_is_pointed_out(pair):
+    """The same file given for both views passes every check at disparity 0 (100 % valid): only a warning tells
+    the user; a real pair (7 px everywhere) gets none (the test above)."""
+    twice = run("match", pair / "left.png", pair / "left.png", "-o", pair / "twice", "--max-disparity", 31)
+    assert twice.exit_code == 0, twice.output
+    assert "the two images are identical" in twice.output and "left.png, " in twice.output
+    assert np.all(read_map(pair / "twice" / "disparity.tif") == 0)
+
+
 def test_a_pair_mostly_nearer_than_the_range_is_pointed_out(tmp_path):
     """Most of the scene (its left three quarters) nearer than the range searched: the wrong matches spread over the
     range instead of piling at its end, but most pixels fail the left-right check (measured: 36 % valid

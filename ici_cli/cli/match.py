@@ -247,6 +247,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                 stack, _ = read_stack(views, grayscale=False)
         with manifest.stage("match"):
             if views is None:
+                _warn_if_identical(reference_image, other_image, inputs=f"{left}, {right}")
                 try:
                     result = match_pair(reference_image, other_image, params, backend=backend, transpose=vertical,
                                         masks=masks)
@@ -357,6 +358,15 @@ def _warn_if_mostly_invalid(result, params, *, inputs: str) -> None:
 
 #: px: rows this far apart are a rectification to look at, not only noise it leaves
 ROWS_APART_WARNING = 0.5
+
+
+def _warn_if_identical(reference, other, *, inputs: str) -> None:
+    """A warning when the two views hold the same pixels (the same file given twice, a camera read twice): their
+    disparity is 0 everywhere and every check passes, so nothing else would say so."""
+    import numpy as np
+
+    if reference.shape == other.shape and np.array_equal(reference, other):
+        log.warning(f"{inputs}: the two images are identical (the same view twice?): every disparity is 0")
 
 
 def _warn_if_rows_apart(result, *, inputs: str, vertical: bool) -> None:
