@@ -163,6 +163,21 @@ def test_swapped_views_or_a_cut_range_are_pointed_out(pair):
     assert right.exit_code == 0 and "WARNING" not in right.output, right.output
 
 
+def test_a_vertical_pair_matched_along_its_rows_is_pointed_out(tmp_path):
+    """The orthogonal sample's reference and bottom views (the other camera below, 8 … 43 px) matched as a
+    horizontal pair: 1 % of the pixels pass the checks (measured) and the warning names --vertical; matched with
+    it, the pair gets no warning."""
+    from conftest import REPO
+
+    folder = REPO / "sample_data" / "orthogonal"
+    views = [folder / "reference.png", folder / "bottom.png", "--min-disparity", 8, "--max-disparity", 43]
+    along_rows = run("match", *views, "-o", tmp_path / "rows")
+    assert along_rows.exit_code == 0, along_rows.output
+    assert "a pair one above the other matched without --vertical" in along_rows.output
+    vertical = run("match", *views, "--vertical", "-o", tmp_path / "vertical")
+    assert vertical.exit_code == 0 and "WARNING" not in vertical.output, vertical.output
+
+
 def test_the_same_image_twice_is_pointed_out(pair):
     """The same file given for both views passes every check at disparity 0 (100 % valid): only a warning tells
     the user; a real pair (7 px everywhere) gets none (the test above)."""

@@ -268,7 +268,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                               heights=heights, views=views is not None)
         if views is None:
             _warn_if_rows_apart(result, inputs=f"{left}, {right}", vertical=vertical)
-            _warn_if_mostly_invalid(result, params, inputs=f"{left}, {right}")
+            _warn_if_mostly_invalid(result, params, inputs=f"{left}, {right}", vertical=vertical)
         else:
             # the angle needs the stack's own baselines (in its unit_px), not ones given with --baselines
             drift = _transport_drift(result, sidecar if baselines is None else None, inputs=str(views))
@@ -334,7 +334,7 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights, views: bool =
                             "may need a larger --max-disparity")
 
 
-def _warn_if_mostly_invalid(result, params, *, inputs: str) -> None:
+def _warn_if_mostly_invalid(result, params, *, inputs: str, vertical: bool = False) -> None:
     """A warning when most of a pair's pixels failed the checks (left-right, uniqueness), whatever piles where:
     a scene nearer than the range searched spreads its wrong matches over the whole range."""
     import numpy as np
@@ -352,8 +352,10 @@ def _warn_if_mostly_invalid(result, params, *, inputs: str) -> None:
     log.warning(f"{inputs}: only {100 * valid:.0f} % of the pixels passed the left-right and uniqueness checks (the "
                 "rest is filled from their neighbours): a scene nearer than the disparities searched "
                 f"({params.min_disparity:g} … {params.max_disparity:g} px: raise --max-disparity), views that are not "
-                "rectified or are swapped (the reference is the left view, or the upper with --vertical), or large "
-                "areas without texture give that")
+                "rectified or are swapped (the reference is the left view, or the upper with --vertical), "
+                + ("two views side by side matched with --vertical, " if vertical else
+                   "a pair one above the other matched without --vertical, ")
+                + "or large areas without texture give that")
 
 
 #: px: rows this far apart are a rectification to look at, not only noise it leaves
