@@ -216,6 +216,9 @@ def test_local_dask_workers_do_not_trim_malloc():
         values = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
         assert values and all(v is None for v in values.values())
         assert all(v == "1" for v in client.run(os.environ.get, "ICI_THREADS").values())
+        # forked from the fork server: its environment is theirs, and BLAS must have been pinned before NumPy
+        for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            assert all(v == "1" for v in client.run(os.environ.get, variable).values()), variable
     finally:
         client.close()
         cluster.close()

@@ -109,35 +109,81 @@ def process(tasks, *, workers: int = 2, scheduler: str | None = None) -> Iterato
             yield future.result()
 
 
-def _dask_client(workers: int, scheduler: str | None):
+#: what a worker of the local cluster imports before its first capture: imported once, in the fork server
+WORKER_MODULES = ("numpy", "cv2", "ici_cli.run", "ici_cli.match.numpy_backend", "distributed")
+
+
+def _start_fork_server(environment: dict[str, str | None]) -> bool:
+    """Start this process's multiprocessing fork server now, in ``environment``, importing WORKER_MODULES.
+
+    The local cluster's workers are then forked from it: each starts in ~0.05 s with everything imported, instead
+    of a spawned interpreter that imports Dask distributed and NumPy again (0.9–1.4 s here, the two workers at
+    once). Started before this process imports Dask, the server's imports run on the other core meanwhile. The
+    server is a fresh interpreter with no event loop or threads of its own (OpenBLAS pinned to one thread before
+    NumPy is imported): what makes forking it safe where forking this process would not be. Returns False
+    where the platform has no fork server (the workers are spawned there)."""
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    saved = dict(os.environ)
+    for name, value in environment.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
     try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
+        multiprocessing.set_forkserver_preload(list(WORKER_MODULES))
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return True
+
+
+def _dask_client(workers: int, scheduler: str | None):
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is None:
         raise InputError("the dask executor needs Dask distributed: in the project's checkout run "
-                         "`.venv/bin/pip install -e '.[dask]'` (or pip install 'dask[distributed]')") from None
+                         "`.venv/bin/pip install -e '.[dask]'` (or pip install 'dask[distributed]')")
+    # the environment pins BLAS/OpenMP before the worker process imports NumPy (too late from client.run). Dask's
+    # nanny also sets MALLOC_TRIM_THRESHOLD_=65536 in its workers: glibc then hands every freed array back to the
+    # system and maps the next one afresh, and touching fresh pages is what this machine is slow at: a capture took
+    # 1.3 s in a Dask worker against 0.7 s in a pool worker. Without it the two are the same.
+    environment: dict[str, str | None] = {name: "1" for name in (*THREAD_VARIABLES, "ICI_THREADS")}
+    environment["MALLOC_TRIM_THRESHOLD_"] = None
+    forked = scheduler is None and _start_fork_server(environment)
+    import dask
+    from dask.distributed import Client, LocalCluster
+
     if scheduler:
         if os.path.isfile(scheduler):
             return Client(scheduler_file=scheduler), None
         return Client(scheduler), None
-    import dask
+    # forked workers keep the fork server's environment; spawned ones get it from the nanny's pre-spawn environment
+    # (LocalCluster's env= did not reach the workers' environment here). Dask's sampling profiler (a thread that
+    # takes the GIL every 10 ms) is off too: nobody reads it here.
+    settings = {f"distributed.nanny.pre-spawn-environ.{name}": value for name, value in environment.items()}
+    settings["distributed.worker.profile.enabled"] = False
+    if forked:
+        import distributed.utils
 
-    # the environment pins BLAS/OpenMP before the worker process imports NumPy (too late from client.run). Dask's
-    # nanny also sets MALLOC_TRIM_THRESHOLD_=65536 in its workers: glibc then hands every freed array back to the
-    # system and maps the next one afresh, and touching fresh pages is what this machine is slow at: a capture took
-    # 1.3 s in a Dask worker against 0.7 s in a pool worker. Without it the two are the same. Dask's sampling
-    # profiler (a thread that takes the GIL every 10 ms) is off too: nobody reads it here.
-    # (LocalCluster's env= did not reach the workers' environment here: the nanny's pre-spawn environment does)
-    pinned = {f"distributed.nanny.pre-spawn-environ.{name}": "1" for name in (*THREAD_VARIABLES, "ICI_THREADS")}
+        settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        # Dask would otherwise import every optional package it knows of (pandas among them) in this process to
+        # preload them in a fork server it believes it starts; the server already runs
+        distributed.utils._forkserver_preload_set = True
     # the cluster's own housekeeping runs on the two cores the captures need, and the scheduler and nannies run
     # in this process: the event loops' health check every 20 ms, the dashboard's system monitor every 0.5 s,
     # the memory monitors every 0.1 s and work stealing every 0.1 s. At 1–10 s each (nobody watches a
     # dashboard here; a capture's memory grows over seconds, not milliseconds) this process used 0.55–0.6 s of
     # CPU instead of 0.7–1.0 s over 20 captures, and the run took 5.5–6.7 s instead of 6.0–7.2 s (process pool:
     # 5.0–6.2 s) in runs taken in turn
-    quiet = {"distributed.admin.tick.interval": "1s", "distributed.admin.system-monitor.interval": "10s",
-             "distributed.worker.memory.monitor-interval": "1s", "distributed.scheduler.work-stealing-interval": "1s"}
-    with dask.config.set({**pinned, **quiet, "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-                          "distributed.worker.profile.enabled": False}):
+    settings.update({"distributed.admin.tick.interval": "1s", "distributed.admin.system-monitor.interval": "10s",
+                     "distributed.worker.memory.monitor-interval": "1s",
+                     "distributed.scheduler.work-stealing-interval": "1s"})
+    with dask.config.set(settings):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=50)
     return Client(cluster), cluster
@@ -145,9 +191,9 @@ def _dask_client(workers: int, scheduler: str | None):
 
 @register("dask")
 def dask(tasks, *, workers: int = 2, scheduler: str | None = None) -> Iterator[dict]:
+    client, cluster = _dask_client(workers, scheduler)  # first: it starts the workers' imports before its own
     from dask.distributed import as_completed
 
-    client, cluster = _dask_client(workers, scheduler)
     try:
         client.run(pin_one_thread)
         futures = [client.submit(_run_on_cluster, task, pure=False) for task in tasks]
