@@ -95,6 +95,26 @@ def test_auto_cost_tells_cameras_that_disagree_on_grey_levels():
     assert concrete_cost(MatchParameters(cost="ad_census"), left, [right]).cost == "ad_census"  # asked: kept
 
 
+@pytest.mark.shared_data
+@pytest.mark.xfail(strict=True, reason="not met: a ±10 % lighting gradient leaves the views' histograms within "
+                   "8 levels, so cost=auto keeps AD-census, which the gradient costs 2.4 points (docs/benchmarks.md)")
+def test_a_mild_lighting_gradient_does_not_slip_past_the_choice_of_cost():
+    """Tsukuba with its right view under a lighting gradient of ±10 % (milder than the sweep's ±25 %, which the
+    histograms do see): the default must stay within 1 point of dense bad-1 (the target for real pairs)."""
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+    from ici_cli.simulate.radiometry import lighting_gradient
+
+    folder = shared_dataset("middlebury_v2") / "tsukuba"
+    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)  # PROVENANCE.md: d = value / 16
+    mask = read_image(folder / "nonocc.png", grayscale=True) > 0
+    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    params = MatchParameters(min_disparity=0, max_disparity=15)
+    base = bad1(match_pair(left, right, params).disparity, truth, mask)
+    moved = bad1(match_pair(left, lighting_gradient(right, 0.2), params).disparity, truth, mask)
+    assert abs(moved - base) <= 1.0, f"{base:.2f} → {moved:.2f}"
+
+
 @pytest.mark.slow
 @pytest.mark.shared_data
 @pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])
