@@ -319,3 +319,18 @@ def test_the_offset_of_a_real_rectified_pair_is_the_boards_own(rectified_chessbo
         assert given.row_offset_measured_px == pytest.approx(corners, abs=0.1), left_path.name
         moved = match_pair(left, resample_rows(right, -0.6), params)  # its row y now shows the row y − 0.6
         assert moved.row_offset_px == pytest.approx(given.row_offset_measured_px + 0.6, abs=0.1), left_path.name
+
+
+@pytest.mark.shared_data
+def test_a_re_alignment_is_judged_on_the_pixels_both_matches_share(rectified_chessboard_pairs):
+    """AD-census on the chessboard pair left06 moved 0.6 px down: the re-match at the measured offset passes more
+    pixels (33 → 36 %), the harder ones, so its mean cost over its own valid pixels rose and the re-alignment was
+    refused (0.0 px applied). On the pixels both matches share, its cost is lower, and it is kept."""
+    from ici_cli.io.images import read_image
+
+    left_path = next(p for p in rectified_chessboard_pairs if p.name == "left06.png")
+    left, right = read_image(left_path), read_image(left_path.parent.parent / "right" / "right06.png")
+    params = MatchParameters(min_disparity=0, max_disparity=175, cost="ad_census")
+    given = match_pair(left, right, params)
+    moved = match_pair(left, resample_rows(right, -0.6), params)
+    assert moved.row_offset_px == pytest.approx(given.row_offset_measured_px + 0.6, abs=0.1)

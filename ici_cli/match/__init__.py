@@ -281,8 +281,9 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
     """``result``, or the pair matched again with the other view moved across the rows by the offset its
     match measures (ici_cli.match.alignment), while that offset is above ROW_OFFSET_TOLERANCE.
 
-    A re-match is kept only where its matched pixels cost less on average than before (the same cost
-    function, so the two are comparable): a measure misled by a poor match cannot make the result worse.
+    A re-match is kept only where its matched pixels cost less on average than before, on the pixels both
+    matched (the same cost function, so the two are comparable): a measure misled by a poor match cannot make
+    the result worse.
     ``result.row_offset_px`` is the offset applied (0.0 where none) and ``row_offset_measured_px`` the
     first measure.
     """
@@ -310,7 +311,7 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
         moved = Masks(masks.reference, resample_mask_rows(masks.other, trial)) if masks is not None else None
         view = resample_rows(other, trial)
         again = _matched(matcher, reference, view, params, moved)
-        if _mean_cost(again) >= _mean_cost(result):
+        if not _costs_less(again, result):
             break
         before = (applied, residual)
         result, applied, current = again, trial, view
@@ -320,9 +321,17 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
     return result
 
 
-def _mean_cost(result: MatchResult) -> float:
-    """The mean matching cost (score, 0..1) of a result's valid pixels."""
-    return float(np.mean(result.score[result.valid])) if result.valid.any() else float("inf")
+def _costs_less(again: MatchResult, result: MatchResult) -> bool:
+    """Whether ``again`` matches at a lower mean cost (score, 0..1) than ``result`` on the pixels valid in both.
+
+    On the same pixels: a better-aligned match passes more pixels through its checks, and the ones it gains are
+    the harder ones, so its mean over its own valid pixels rose while it fitted better (the chessboard pair of
+    OpenCV's set moved by 0.6 px, AD-census: 33 % → 36 % valid, mean cost 0.2799 → 0.2815, on the common pixels
+    0.2799 → 0.2740), and the re-alignment was refused."""
+    both = again.valid & result.valid
+    if not both.any():
+        return False
+    return float(np.mean(again.score[both])) < float(np.mean(result.score[both]))
 
 
 def _codes(reference: np.ndarray, result: MatchResult, params: MatchParameters) -> np.ndarray:
