@@ -127,18 +127,21 @@ def _start_fork_server(environment: dict[str, str | None]) -> bool:
 
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
-    saved = dict(os.environ)
-    for name, value in environment.items():
-        if value is None:
-            os.environ.pop(name, None)
-        else:
-            os.environ[name] = value
+    def put(values):
+        for name, value in values.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+    # only the variables it sets are put back: this process's environment is never emptied, even for a moment
+    saved = {name: os.environ.get(name) for name in environment}
+    put(environment)
     try:
         multiprocessing.set_forkserver_preload(list(WORKER_MODULES))
         multiprocessing.forkserver.ensure_running()
     finally:
-        os.environ.clear()
-        os.environ.update(saved)
+        put(saved)
     return True
 
 
