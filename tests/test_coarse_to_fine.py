@@ -450,3 +450,48 @@ def test_heights_clamped_at_an_end_of_their_range_are_pointed_out(tmp_path, samp
 
     assert "lowest height searched (0.5 mm), clamped there" in match("0.5,3", "high")
     assert "WARNING" not in match("-0.5,3", "whole")
+
+
+def test_a_view_much_noisier_than_the_others_is_weighted_down():
+    """view_weights: views of one texture as clean as each other count fully; a view with sensor noise of
+    σ 12 grey levels (the others 0.5) counts by the inverse variance of its residual, less than a tenth."""
+    from ici_cli.match.coarse_to_fine import view_weights_at
+
+    truth = np.full((96, 240), 3.0, np.float32)
+    baselines = [-2.0, -1.0, 0.0, 1.0, 2.0]
+    views = _views(truth, baselines, seed=4)
+    reference, others = views[2], [views[k] for k in (0, 1, 3, 4)]
+    assert view_weights_at(reference, others, [-2.0, -1.0, 1.0, 2.0], truth) == [1.0] * 4
+    rng = np.random.default_rng(9)
+    others[3] = np.clip(others[3] + rng.normal(0, 12, others[3].shape), 0, 255).astype(np.uint8)
+    weights = view_weights_at(reference, others, [-2.0, -1.0, 1.0, 2.0], truth)
+    assert weights[:3] == [1.0] * 3 and weights[3] < 0.1, weights
+
+
+@pytest.mark.shared_data
+def test_one_noisy_view_of_a_light_field_row_does_not_pull_the_others_down():
+    """HCI antinous, the centre row: with one end view given sensor noise of σ 10 grey levels, the 9 views stay
+    within 10 % of the 8 clean ones in BadPix(0.07) (HCI's measure against its ground truth, 15 px border):
+    6.61 % for the 8 clean views, 7.01 % for all 9 with the noisy one weighted down; summed with equal weights
+    the noisy view took the 9 to 10.81 %."""
+    from conftest import shared_dataset
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_pfm
+
+    folder = shared_dataset("hci_4d_lf") / "antinous"
+    truth = read_pfm(folder / "gt_disp_lowres.pfm")
+
+    def bad(d):
+        return 100 * float(np.mean(~(np.abs(d - truth)[15:-15, 15:-15] <= 0.07)))
+
+    ids = [36 + i for i in range(9)]
+    views = {i: read_image(folder / f"input_Cam{i:03d}.png") for i in ids}
+    rng = np.random.default_rng(1)
+    views[44] = np.clip(views[44] + rng.normal(0, 10, views[44].shape), 0, 255).astype(np.float32)
+    params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8)
+    scores = {}
+    for name, others in (("clean", [i for i in ids if i not in (40, 44)]), ("all", [i for i in ids if i != 40])):
+        # PROVENANCE.md: view k steps from Cam040 shifts by k·d
+        result = match_views(views[40], [views[i] for i in others], [ids.index(i) - 4 for i in others], params)
+        scores[name] = bad(result.disparity)
+    assert scores["all"] <= 1.1 * scores["clean"], scores

@@ -262,7 +262,8 @@ BLOCK_PIXELS = 1 << 14
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
            *, low: float, high: float, iterations: int = 2, window_sigma: float = 2.0,
-           normalise_sigma: float = 3.0, occlusion: str = "sides", max_change: float | None = None) -> np.ndarray:
+           normalise_sigma: float = 3.0, occlusion: str = "sides", max_change: float | None = None,
+           reliability: list[float] | None = None) -> np.ndarray:
     """Continuous refinement of ``disparity`` (H, W) px by Gauss–Newton on the views' residuals.
 
     Parameters
@@ -280,6 +281,8 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         Gauss–Newton steps; σ (px) of the window the residuals are summed over and of the normalisation.
     occlusion : {"sides", "none"}
         "sides": where the views on one side of the reference fit much worse, use the other side's alone.
+    reliability : list of float, optional
+        Each view's weight (:func:`view_weights`); measured here at the start where not given.
 
     Returns
     -------
@@ -297,6 +300,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     select = cv2.dilate(edges.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
     # normalised once over the whole image (each tile then sees the same values as without tiles)
     reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma, edges=edges)
+    weights = view_weights(reference, others, baselines, disparity, edges) if reliability is None else reliability
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
     if occlusion != "sides" or not (sides[0] and sides[1]):
         sides = [list(range(len(baselines)))]
@@ -313,7 +317,8 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
         a, b = max(0, x0 - margin), min(w, x1 + margin)
         d = _refine_tile(reference[:, a:b], [o[:, a:b] for o in others], baselines, disparity[:, a:b],
                             sides=sides, first_column=a, image_width=w, low=low, high=high, iterations=iterations,
-                            window_sigma=window_sigma, max_change=max_change, select=select[:, a:b])
+                            window_sigma=window_sigma, max_change=max_change, select=select[:, a:b],
+                            weights=weights)
         out[:, x0:x1] = d[:, x0 - a: x1 - a]
 
     with ThreadPoolExecutor(max_workers=worker_threads()) as pool:
@@ -321,8 +326,74 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     return out
 
 
+#: views whose residual at the start is within this factor of the cleanest view's count fully; a noisier view
+#: (another camera's sensor, defocus, a lens out of adjustment) by the inverse of its residual's variance
+VIEW_NOISE_TOLERANCE = 2.0
+
+
+def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
+                 edges: np.ndarray) -> list[float]:
+    """Each view's weight in the refinement: 1 for views about as clean as the cleanest, less for a view whose
+    residual against the reference at the ``start`` disparity is larger (images normalised; robust spread of
+    the residuals away from depth edges).
+
+    Summed with equal weights, one noisy view of nine pulled the estimate towards its noise: on HCI antinous
+    with one end view given sensor noise of σ 10 grey levels, BadPix(0.07) went 5.98 → 10.81 %. The weights
+    are the inverse variances of the views' residuals (the maximum-likelihood sum of Gaussian residuals), set
+    to 1 within VIEW_NOISE_TOLERANCE of the cleanest view so that views that differ by the scene alone (wider
+    baselines see more of the scene's own change) count as they did."""
+    import cv2
+
+    h, w = start.shape
+    step = max(1, int(np.sqrt(h * w / 2.5e5)))  # ~250k samples are plenty for a spread
+    ys, xs = np.mgrid[0:h:step, 0:w:step].astype(np.float32)
+    keep = ~edges[::step, ::step]
+    ref = reference[::step, ::step] if reference.ndim == 2 else reference[::step, ::step]
+    d = np.asarray(start, np.float32)[::step, ::step]
+    spreads = []
+    for other, b in zip(others, baselines):
+        x = xs - d * np.float32(b)
+        seen = keep & (x >= 2) & (x <= w - 3)
+        sample = cv2.remap(np.ascontiguousarray(other, np.float32), x, ys, cv2.INTER_CUBIC,
+                           borderMode=cv2.BORDER_REPLICATE)
+        residual = np.abs(sample - ref)
+        if residual.ndim == 3:
+            residual = residual.mean(axis=2)
+        spreads.append(float(np.median(residual[seen])) if seen.sum() > 100 else np.nan)
+    finite = [s for s in spreads if np.isfinite(s) and s > 0]
+    if not finite:
+        return [1.0] * len(others)
+    cleanest = min(finite)
+    return [1.0 if not np.isfinite(s) or s <= VIEW_NOISE_TOLERANCE * cleanest
+            else float((VIEW_NOISE_TOLERANCE * cleanest / s) ** 2) for s in spreads]
+
+
+def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
+                    start: np.ndarray, normalise_sigma: float = 3.0) -> list[float]:
+    """:func:`view_weights` of the raw views at ``start``, measured on ~100k pixels of evenly spaced rows (the
+    rows normalised along themselves over σ ``normalise_sigma`` px: a spread needs no more, and the whole
+    strip's normalisation took a tenth of its match)."""
+    import cv2
+
+    from ici_cli.match.costs import grey
+
+    start = np.nan_to_num(np.asarray(start, np.float32))
+    h, w = start.shape
+    rows = np.arange(0, h, max(1, int(round(h * w / 1e5))))
+    edges = depth_edges(start[rows], baselines)
+
+    def along_rows(image):
+        g = np.ascontiguousarray(grey(image[rows]), np.float32)
+        centred = g - cv2.GaussianBlur(g, (0, 1), normalise_sigma, sigmaY=0.01, borderType=cv2.BORDER_REFLECT)
+        contrast = cv2.GaussianBlur(centred * centred, (0, 1), normalise_sigma, sigmaY=0.01,
+                                    borderType=cv2.BORDER_REFLECT)
+        return centred / np.sqrt(contrast + np.float32(CONTRAST_FLOOR ** 2))
+
+    return view_weights(along_rows(reference), [along_rows(o) for o in others], baselines, start[rows], edges)
+
+
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
-                 iterations, window_sigma, max_change, select):
+                 iterations, window_sigma, max_change, select, weights):
     """:func:`refine` on a tile of columns ``first_column`` … of an image ``image_width`` wide
     (``reference`` and ``others`` already normalised); ``select`` (H, W) bool: the pixels that keep their best
     fitting iterate (elsewhere the last one)."""
@@ -360,8 +431,8 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     judged = [bool(chosen_rows[block].any()) for block in blocks]
     judge = any(judged)
     # the views that see their every sample count the same at every pixel: their Σ b² and count start the sums
-    constant = [(np.float32(sum(baselines[k] ** 2 for k in side if whole[k])),
-                 np.float32(sum(1 for k in side if whole[k]))) for side in sides]
+    constant = [(np.float32(sum(weights[k] * baselines[k] ** 2 for k in side if whole[k])),
+                 np.float32(sum(weights[k] for k in side if whole[k]))) for side in sides]
     for iteration in range(iterations + 1 if judge else iterations):
         last = iteration == iterations  # the last pass only judges the fit: no derivatives
         # per side: Σ b²·seen, Σ b·r, Σ r², views seen, Σ slopes (the views' slopes at their samples)
@@ -376,21 +447,28 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 r = value
                 r -= ref[block]
                 bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
+                wk = np.float32(weights[k])
                 if not whole[k]:
                     x += np.float32(first_column)  # … in the image: the view sees nothing outside it
                     inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
+                    if wk != 1:
+                        inside *= wk
                     r *= inside
                     n += inside
-                rr += r * r
+                    rr += r * r / wk if wk != 1 else r * r
+                elif wk != 1:
+                    rr += wk * (r * r)
+                else:
+                    rr += r * r
                 if last:
                     continue
                 # J = ∂r/∂d = −b · g with g the template slope (below): J·J = b²·g², J·r = −g·b·r
                 if whole[k]:
-                    slopes += slope
+                    slopes += slope if wk == 1 else wk * slope
                 else:
                     bb += np.float32(b * b) * inside
                     slopes += slope * inside
-                br += np.float32(b) * r
+                br += np.float32(b * wk if whole[k] else b) * r
         if not last:
             for bb, br, _, n, slopes in totals:
                 template = slopes
@@ -429,7 +507,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
 def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
                       valid: np.ndarray, params: MatchParameters, *, from_coarse: bool, axis: int = 1,
-                      origin: int = 0) -> np.ndarray:
+                      origin: int = 0, reliability: list[float] | None = None) -> np.ndarray:
     """A discrete result (filled ``start``, its ``valid`` mask) refined by :func:`refine`, then the final
     filters of ``params`` (median, weighted median; NaN where invalid unless ``params.fill``).
 
@@ -444,7 +522,8 @@ def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines
         start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
     disparity = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
-                          occlusion=params.occlusion, max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step)
+                          occlusion=params.occlusion, max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step,
+                          reliability=reliability)
     disparity = median_filter(disparity, params.median)
     # in tiles at fixed places of the whole image: OpenCV's filter bins each call's values, so one call per
     # strip put a strip's heights 2 µm (median) off the whole capture's

@@ -242,13 +242,13 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters, 
     return strips
 
 
-def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False) -> np.ndarray:
+def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False, reliability=None) -> np.ndarray:
     """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight.
 
     Weights are quantised to 1/16 of the largest so the sum stays in uint16 integer arithmetic
     (127 · 16 per view): a float volume per view would cost four bytes per cell.
     """
-    steps = _weight_steps(baselines, params.baseline_weight)
+    steps = _weight_steps(baselines, params.baseline_weight, reliability)
     total = None
     for other, baseline, weight in progress.steps(zip(others, baselines, steps), what="matching costs", unit="view",
                                                   total=len(others)):
@@ -262,9 +262,12 @@ def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False
     return ((total + half) // int(steps.sum())).astype(np.uint8)
 
 
-def _weight_steps(baselines, power: float) -> np.ndarray:
-    """Each view's weight |baseline|**power in 1/16 of the largest (at least 1/16), as uint16 integers."""
+def _weight_steps(baselines, power: float, reliability=None) -> np.ndarray:
+    """Each view's weight |baseline|**power (times its ``reliability``, :func:`ici_cli.match.coarse_to_fine.
+    view_weights`, where given) in 1/16 of the largest (at least 1/16), as uint16 integers."""
     weights = np.abs(np.asarray(baselines, np.float64)) ** power
+    if reliability is not None:
+        weights = weights * np.asarray(reliability, np.float64)
     return np.maximum(np.round(16 * weights / weights.max()), 1).astype(np.uint16)
 
 
@@ -285,7 +288,8 @@ def _both_sides(left: np.ndarray, right: np.ndarray, n_left: int, n_right: int, 
 
 
 def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                      params: MatchParameters, *, whole_shifts: bool = False) -> np.ndarray:
+                      params: MatchParameters, *, whole_shifts: bool = False,
+                      reliability: list[float] | None = None) -> np.ndarray:
     """Mean over the views of each view's cost at disparity × its baseline, (H, D, W) uint8.
 
     With views on both sides of the reference and ``params.occlusion == "sides"``, the cost is the
@@ -293,19 +297,21 @@ def multi_view_volume(reference: np.ndarray, others: list[np.ndarray], baselines
     other, and the side that sees it gives the honest cost.
     """
     if whole_shifts and params.cost in ("census", "ad_census") and params.cost_window == 1:
-        return _whole_shift_volume(reference, others, baselines, params)
+        return _whole_shift_volume(reference, others, baselines, params, reliability)
     negative, positive = _sides(baselines)
+    if reliability is None:
+        reliability = [1.0] * len(others)
     cache: dict = {}
     if params.occlusion == "sides" and negative and positive:
         left = _mean_volume(reference, [others[i] for i in negative], [baselines[i] for i in negative], params, cache,
-                            whole_shifts)
+                            whole_shifts, [reliability[i] for i in negative])
         right = _mean_volume(reference, [others[i] for i in positive], [baselines[i] for i in positive], params,
-                             cache, whole_shifts)
+                             cache, whole_shifts, [reliability[i] for i in positive])
         return _both_sides(left, right, len(negative), len(positive), params.occlusion_margin)
-    return _mean_volume(reference, others, baselines, params, cache, whole_shifts)
+    return _mean_volume(reference, others, baselines, params, cache, whole_shifts, reliability)
 
 
-def _whole_shift_volume(reference, others, baselines, params) -> np.ndarray:
+def _whole_shift_volume(reference, others, baselines, params, reliability=None) -> np.ndarray:
     """:func:`multi_view_volume` with every shift rounded to a whole pixel (the coarse search), bit for bit,
     computed a band of rows at a time.
 
@@ -331,7 +337,8 @@ def _whole_shift_volume(reference, others, baselines, params) -> np.ndarray:
     # per group: its views with their weights and, per distinct whole shift, the labels it serves
     plans = []
     for group in groups:
-        steps = _weight_steps([baselines[k] for k in group], params.baseline_weight)
+        steps = _weight_steps([baselines[k] for k in group], params.baseline_weight,
+                              None if reliability is None else [reliability[k] for k in group])
         views = []
         for k, weight in zip(group, steps):
             shifts = np.round(labels * baselines[k]).astype(np.int64)
@@ -520,7 +527,7 @@ def _strip_images(task: StripTask) -> tuple[np.ndarray, list[np.ndarray], Masks 
 
 def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
     """Match one strip: its maps inside ``keep`` (None when written to the shared maps) and its timings (s)."""
-    from ici_cli.match.coarse_to_fine import refined_disparity
+    from ici_cli.match.coarse_to_fine import refined_disparity, view_weights_at
 
     reference_part, others_part, masks_part = _strip_images(task)
     params, search, pair = task.params, task.search, task.pair
@@ -540,11 +547,24 @@ def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
     result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
                                      baselines=tuple(task.baselines), masks=masks_part)
     del costs
+    reliability = None
+    if task.fine:
+        # a view much noisier than the others (another sensor, defocus) is judged at the coarse match and,
+        # where one is, the coarse match is made again with it weighted down
+        t = time.perf_counter()
+        reliability = view_weights_at(reference_part, others_part, task.baselines, result.disparity)
+        if min(reliability) < 1:
+            costs = multi_view_volume(reference_part, others_part, task.baselines, search, whole_shifts=True,
+                                      reliability=reliability)
+            result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
+                                             baselines=tuple(task.baselines), masks=masks_part)
+            del costs
+        timings["view_weights"] = time.perf_counter() - t
     if task.fine or task.continuous:
         t = time.perf_counter()
         result.disparity = refined_disparity(reference_part, others_part, task.baselines, result.disparity,
                                              result.valid, params, from_coarse=task.fine, axis=task.axis,
-                                             origin=task.start)
+                                             origin=task.start, reliability=reliability)
         if masks_part is not None and masks_part.reference is not None:
             result.disparity[~masks_part.reference] = np.nan
         timings["refine_continuous"] = time.perf_counter() - t
