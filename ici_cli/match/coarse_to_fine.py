@@ -327,7 +327,9 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
 
 #: views whose residual at the start is within this factor of the cleanest view's count fully; a noisier view
-#: (another camera's sensor, defocus, a lens out of adjustment) by the inverse of its residual's variance
+#: (another camera's sensor, defocus, a lens out of adjustment) by the inverse of its residual's variance. Clean
+#: views differ by the scene alone: the sample's end views 1.5× its middle ones (they look at the parts from
+#: further aside), antinous's 1.2×; one view with sensor noise of σ 10 grey levels 5.5×
 VIEW_NOISE_TOLERANCE = 2.0
 
 
