@@ -192,6 +192,8 @@ def light_field() -> str:
             pairs[i] = bad(match_views(views[40], [views[i]], [baselines[i]], params,
                                        transpose=axis == "column").disparity)
         best = min(pairs, key=pairs.get)
+        if axis == "row":
+            row_pairs = dict(pairs)
         for search in ("coarse-to-fine", "full"):
             params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8, search=search)
             start = time.perf_counter()
@@ -203,7 +205,38 @@ def light_field() -> str:
                          f"{pairs[best] / score:.2f}×", f"{seconds:.1f}"])
     return ("HCI 4D light field, antinous: all 9 views of the centre row / column against the best 2-view pair "
             "(BadPix(0.07) %, 15 px border left out; labels −3.5 … 3.5 px in 0.05)\n\n"
-            + table(["views", "search", "9 views BadPix(0.07)", "best pair", "better by", "seconds"], rows))
+            + table(["views", "search", "9 views BadPix(0.07)", "best pair", "better by", "seconds"], rows)
+            + "\n\n" + _one_view_worse(folder, bad, row_pairs))
+
+
+def _one_view_worse(folder: Path, bad, pairs: dict) -> str:
+    """The centre row with one end view (Cam044, the widest on its side) worse than the others, as one camera of
+    a rig or one row of a line-scan sensor can be: all 9 views against the 8 clean ones and the best clean pair."""
+    import cv2
+
+    from ici_cli.io.images import read_image
+    from ici_cli.match import MatchParameters, match_views
+
+    ids = [36 + i for i in range(9)]
+    views = {i: read_image(folder / f"input_Cam{i:03d}.png") for i in ids}
+    rng = np.random.default_rng(1)
+    cases = [("sensor noise σ 10", lambda v: np.clip(v + rng.normal(0, 10, v.shape), 0, 255).astype(np.float32)),
+             ("out of focus σ 2 px", lambda v: cv2.GaussianBlur(np.asarray(v, np.float32), (0, 0), 2.0)),
+             ("30 % brighter", lambda v: np.clip(np.asarray(v, np.float32) * 1.3, 0, 255))]
+    params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8, search="coarse-to-fine")
+    clean = [i for i in ids if i not in (40, 44)]
+    eight = bad(match_views(views[40], [views[i] for i in clean], [ids.index(i) - 4 for i in clean], params).disparity)
+    best = min(score for i, score in pairs.items() if i != 44)
+    rows = []
+    for name, change in cases:
+        worse = {**views, 44: change(views[44])}
+        others = [i for i in ids if i != 40]
+        nine = bad(match_views(worse[40], [worse[i] for i in others], [ids.index(i) - 4 for i in others],
+                               params).disparity)
+        rows.append([name, f"{nine:.2f}", f"{eight:.2f}", f"{best:.2f}", f"{best / nine:.2f}×"])
+    return ("The centre row with one end view (Cam044) worse than the others: BadPix(0.07) % of all 9 views, of the "
+            "8 clean ones, and of the best of the 7 clean pairs\n\n"
+            + table(["Cam044", "9 views", "8 clean views", "best clean pair", "9 views better than the pair by"], rows))
 
 
 def main() -> None:

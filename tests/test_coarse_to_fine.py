@@ -454,7 +454,7 @@ def test_heights_clamped_at_an_end_of_their_range_are_pointed_out(tmp_path, samp
 
 def test_a_view_much_noisier_than_the_others_is_weighted_down():
     """view_weights: views of one texture as clean as each other count fully; a view with sensor noise of
-    σ 12 grey levels (the others 0.5) counts by the inverse variance of its residual, less than a tenth."""
+    σ 12 grey levels (the others 0.5) counts less than a tenth."""
     from ici_cli.match.coarse_to_fine import view_weights_at
 
     truth = np.full((96, 240), 3.0, np.float32)
@@ -472,7 +472,7 @@ def test_a_view_much_noisier_than_the_others_is_weighted_down():
 def test_one_noisy_view_of_a_light_field_row_does_not_pull_the_others_down():
     """HCI antinous, the centre row: with one end view given sensor noise of σ 10 grey levels, the 9 views stay
     within 10 % of the 8 clean ones in BadPix(0.07) (HCI's measure against its ground truth, 15 px border):
-    6.61 % for the 8 clean views, 7.01 % for all 9 with the noisy one weighted down; summed with equal weights
+    6.61 % for the 8 clean views, 6.65 % for all 9 with the noisy one weighted down; summed with equal weights
     the noisy view took the 9 to 10.81 %."""
     from conftest import shared_dataset
     from ici_cli.io.images import read_image
@@ -495,3 +495,29 @@ def test_one_noisy_view_of_a_light_field_row_does_not_pull_the_others_down():
         result = match_views(views[40], [views[i] for i in others], [ids.index(i) - 4 for i in others], params)
         scores[name] = bad(result.disparity)
     assert scores["all"] <= 1.1 * scores["clean"], scores
+
+
+def test_a_noisy_sensor_row_is_weighted_down_and_named(tmp_path, sample_stack):
+    """The sample's rectified stack with its last view (one sensor row) given noise of σ 12 grey levels where
+    it has data: `ici match --views` names that view in a warning and records every view's weight, and the
+    heights stay within 40 µm RMS of the clean stack's (measured 29 µm; with the views' costs summed with equal
+    weights 61 µm, the refinement's own noise on the bare stage ~30 µm, docs/matching.md)."""
+    import shutil
+
+    clean, per = _sample_match(sample_stack)
+    views = read_tiff(sample_stack).astype(np.float32)
+    rng = np.random.default_rng(3)
+    views[8] = np.clip(views[8] + rng.normal(0, 12, views[8].shape) * (views[8] > 0), 0, 255)
+    noisy = tmp_path / "noisy" / "rectified.tif"
+    noisy.parent.mkdir()
+    write_tiff(noisy, np.round(views).astype(np.uint8))
+    shutil.copy(sample_stack.with_suffix(".json"), noisy.with_suffix(".json"))
+    result = CliRunner().invoke(cli, ["match", "--views", str(noisy), "--vertical", "--height-range-mm", "-0.5,3",
+                                      "-o", str(tmp_path / "m")])
+    assert result.exit_code == 0, result.output
+    assert "view 8 (weight" in result.output and "view 7" not in result.output, result.output
+    weights = json.loads((tmp_path / "m" / "manifest.json").read_text())["results"]["view_weights"]
+    assert len(weights) == 8 and weights[:7] == [1.0] * 7 and weights[7] < 0.1, weights
+    heights, _ = _sample_match(noisy)
+    difference_um = (heights.disparity - clean.disparity) * per[None, :] * 1000
+    assert np.sqrt(np.mean(difference_um[50:-80] ** 2)) <= 40.0  # the ends: triggers some views never saw

@@ -105,6 +105,7 @@ def _write_result(out, result) -> dict:
         "row_offset_px": result.row_offset_px,
         "row_offset_measured_px": result.row_offset_measured_px,
         "view_offsets_px": list(result.view_drift.offsets_px) if result.view_drift else None,
+        "view_weights": [round(w, 3) for w in result.view_weights] if result.view_weights else None,
         "bit_depth": result.grey_levels.bits if result.grey_levels else None,
         "grey_levels": result.grey_levels.describe() if result.grey_levels else None,
         "match_timings_s": result.timings_s,
@@ -272,6 +273,7 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
         else:
             # the angle needs the stack's own baselines (in its unit_px), not ones given with --baselines
             drift = _transport_drift(result, sidecar if baselines is None else None, inputs=str(views))
+            _warn_if_a_view_is_worse(result, reference_index=geometry.reference_view, inputs=str(views))
         with manifest.stage("write"):
             results = _write_result(out, result)
         if views is not None:
@@ -332,6 +334,18 @@ def _warn_if_out_of_range(result, params, *, inputs: str, heights, views: bool =
     else:
         log.warning(start + f"largest disparity searched ({params.max_disparity:g} px): nearer parts of the scene "
                             "may need a larger --max-disparity")
+
+
+def _warn_if_a_view_is_worse(result, *, reference_index: int, inputs: str) -> None:
+    """A warning naming the views the multi-view match weighted down (noisier, blurred or otherwise unlike the
+    others at the coarse match): the heights hold, but a camera, a sensor row or the lens wants a look."""
+    if not result.view_weights or min(result.view_weights) >= 1:
+        return
+    # the weights are the other views', in stack order; views are counted from 0 as in --reference
+    stack_index = [i for i in range(len(result.view_weights) + 1) if i != reference_index]
+    weak = [f"view {stack_index[k]} (weight {w:.2f})" for k, w in enumerate(result.view_weights) if w < 1]
+    log.warning(f"{inputs}: {', '.join(weak)} matched the reference much worse than the other views (noise, "
+                "blur or another exposure there) and counted less; check that camera or sensor row")
 
 
 def _warn_if_mostly_invalid(result, params, *, inputs: str, vertical: bool = False) -> None:

@@ -112,6 +112,8 @@ class MatchResult:
     row_offset_measured_px: float | None = None
     # multi-view: each view's offset across the epipolar lines and its slope against the baselines (measured only)
     view_drift: object = None  # ici_cli.match.alignment.ViewDrift
+    # multi-view, coarse to fine: each view's weight (1: as clean as the others; the lowest over the strips)
+    view_weights: list | None = None
 
 
 #: grey levels (8-bit scale): views whose grey-level quantiles differ by more than this do not share their

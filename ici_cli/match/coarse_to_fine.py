@@ -334,16 +334,18 @@ VIEW_NOISE_TOLERANCE = 2.0
 
 
 def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
-                 edges: np.ndarray) -> list[float]:
-    """Each view's weight in the refinement: 1 for views about as clean as the cleanest, less for a view whose
-    residual against the reference at the ``start`` disparity is larger (images normalised; robust spread of
-    the residuals away from depth edges).
+                 edges: np.ndarray, textured: list[np.ndarray] | None = None) -> list[float]:
+    """Each view's weight in the matching: 1 for views about as clean as the cleanest, less for a view whose
+    residual against the reference at the ``start`` disparity is larger (images normalised; the median
+    |residual| away from depth edges, ``edges``).
 
     Summed with equal weights, one noisy view of nine pulled the estimate towards its noise: on HCI antinous
-    with one end view given sensor noise of σ 10 grey levels, BadPix(0.07) went 5.98 → 10.81 %. The weights
-    are the inverse variances of the views' residuals (the maximum-likelihood sum of Gaussian residuals), set
-    to 1 within VIEW_NOISE_TOLERANCE of the cleanest view so that views that differ by the scene alone (wider
-    baselines see more of the scene's own change) count as they did."""
+    with one end view given sensor noise of σ 10 grey levels, BadPix(0.07) went 5.98 → 10.81 %. A view within
+    VIEW_NOISE_TOLERANCE of the cleanest counts fully (clean views differ by the scene alone, and their results
+    stay those of equal weights bit for bit); beyond it the weight falls as (tolerance × cleanest / its own)⁴.
+    With the square (the inverse variance of the residual) a view with 5× the residual still counted 0.14: the
+    sample's per-pixel height noise on the steps 16 µm RMS (equal weights 20.5, the clean capture 7.6) and
+    antinous 7.01 %; with the fourth power 10 µm and 6.65 % (its 8 clean views alone: 6.61 %)."""
     import cv2
 
     h, w = start.shape
@@ -356,6 +358,10 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
     for other, b in zip(others, baselines):
         x = xs - d * np.float32(b)
         seen = keep & (x >= 2) & (x <= w - 3)
+        if textured is not None:  # a view's own blank part (no data there) says nothing of its noise
+            k = len(spreads)
+            seen &= cv2.remap(textured[k].astype(np.uint8), x, ys, cv2.INTER_NEAREST,
+                              borderMode=cv2.BORDER_REPLICATE).astype(bool)
         sample = cv2.remap(np.ascontiguousarray(other, np.float32), x, ys, cv2.INTER_CUBIC,
                            borderMode=cv2.BORDER_REPLICATE)
         residual = np.abs(sample - ref)
@@ -367,7 +373,7 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
         return [1.0] * len(others)
     cleanest = min(finite)
     return [1.0 if not np.isfinite(s) or s <= VIEW_NOISE_TOLERANCE * cleanest
-            else float((VIEW_NOISE_TOLERANCE * cleanest / s) ** 2) for s in spreads]
+            else float((VIEW_NOISE_TOLERANCE * cleanest / s) ** 4) for s in spreads]
 
 
 def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
@@ -389,9 +395,11 @@ def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: 
         centred = g - cv2.GaussianBlur(g, (0, 1), normalise_sigma, sigmaY=0.01, borderType=cv2.BORDER_REFLECT)
         contrast = cv2.GaussianBlur(centred * centred, (0, 1), normalise_sigma, sigmaY=0.01,
                                     borderType=cv2.BORDER_REFLECT)
-        return centred / np.sqrt(contrast + np.float32(CONTRAST_FLOOR ** 2))
+        return centred / np.sqrt(contrast + np.float32(CONTRAST_FLOOR ** 2)), contrast > np.float32(CONTRAST_FLOOR ** 2)
 
-    return view_weights(along_rows(reference), [along_rows(o) for o in others], baselines, start[rows], edges)
+    views = [along_rows(o) for o in others]
+    return view_weights(along_rows(reference)[0], [v for v, _ in views], baselines, start[rows], edges,
+                        textured=[t for _, t in views])
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,

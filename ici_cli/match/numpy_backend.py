@@ -560,6 +560,8 @@ def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
                                              baselines=tuple(task.baselines), masks=masks_part)
             del costs
         timings["view_weights"] = time.perf_counter() - t
+        for k, weight in enumerate(reliability):
+            timings[f"{WEIGHT_KEY}{k}"] = weight
     if task.fine or task.continuous:
         t = time.perf_counter()
         result.disparity = refined_disparity(reference_part, others_part, task.baselines, result.disparity,
@@ -594,6 +596,19 @@ def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
     return None, timings
 
 
+#: a strip's timings also carry each view's weight under this key + the view's index: the lowest over the strips
+#: is kept (the other keys are seconds, summed)
+WEIGHT_KEY = "weight of view "
+
+
+def _add_timings(timings: dict, part: dict) -> None:
+    for key, value in part.items():
+        if key.startswith(WEIGHT_KEY):
+            timings[key] = min(timings.get(key, 1.0), value)
+        else:
+            timings[key] = timings.get(key, 0.0) + value
+
+
 def _stitched(done, axis: int, length: int, timings: dict) -> MatchResult:
     """The maps of the strips as they arrive, (part, timings) in order, copied into maps ``length`` long along
     ``axis``: the whole maps are allocated when the first strip arrives and filled while the workers match the
@@ -601,8 +616,7 @@ def _stitched(done, axis: int, length: int, timings: dict) -> MatchResult:
     took 1.1 s of the parent's time at 20 000 triggers)."""
     out, offset = None, 0
     for part, part_timings in done:
-        for key, value in part_timings.items():
-            timings[key] = timings.get(key, 0.0) + value
+        _add_timings(timings, part_timings)
         size = part.disparity.shape[axis]
         if out is None:
             if size == length:  # one strip: its maps are the result
@@ -735,8 +749,7 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
                 out = _stitched(done, 0 if transposed else axis, length, timings)
             else:
                 for _, part_timings in done:
-                    for key, value in part_timings.items():
-                        timings[key] = timings.get(key, 0.0) + value
+                    _add_timings(timings, part_timings)
         except BaseException:  # a worker that died, or an interrupt: no strip of this match runs on
             _STRIP_POOLS.pop(workers, None)
             pool.shutdown(wait=False, cancel_futures=True)
@@ -753,6 +766,8 @@ def match_views_numpy(reference: np.ndarray, others: list[np.ndarray], baselines
                 task.reference = task.others = task.masks = None
 
         out = _stitched(map(serial, tasks), 0 if transposed else axis, length, timings)
+    weights = [timings.pop(f"{WEIGHT_KEY}{k}") for k in range(len(baselines)) if f"{WEIGHT_KEY}{k}" in timings]
+    out.view_weights = weights if len(weights) == len(baselines) else None
     out.timings_s = {k: round(v, 4) for k, v in timings.items()}
     out.strips = len(strips)
     return out
