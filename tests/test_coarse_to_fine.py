@@ -518,6 +518,7 @@ def test_a_noisy_sensor_row_is_weighted_down_and_named(tmp_path, sample_stack):
     assert "view 8 (weight" in result.output and "view 7" not in result.output, result.output
     weights = json.loads((tmp_path / "m" / "manifest.json").read_text())["results"]["view_weights"]
     assert len(weights) == 8 and weights[:7] == [1.0] * 7 and weights[7] < 0.1, weights
-    heights, _ = _sample_match(noisy)
-    difference_um = (heights.disparity - clean.disparity) * per[None, :] * 1000
+    noisy_disparity = read_tiff(tmp_path / "m" / "disparity.tif")
+    assert noisy_disparity.shape == clean.disparity.shape
+    difference_um = (noisy_disparity - clean.disparity) * per[None, :] * 1000
     assert np.sqrt(np.mean(difference_um[50:-80] ** 2)) <= 40.0  # the ends: triggers some views never saw
