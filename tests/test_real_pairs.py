@@ -96,11 +96,11 @@ def test_auto_cost_tells_cameras_that_disagree_on_grey_levels():
 
 
 @pytest.mark.shared_data
-@pytest.mark.xfail(strict=True, reason="not met: a ±10 % lighting gradient leaves the views' histograms within "
-                   "8 levels, so cost=auto keeps AD-census, which the gradient costs 2.4 points (docs/benchmarks.md)")
 def test_a_mild_lighting_gradient_does_not_slip_past_the_choice_of_cost():
     """Tsukuba with its right view under a lighting gradient of ±10 % (milder than the sweep's ±25 %, which the
-    histograms do see): the default must stay within 1 point of dense bad-1 (the target for real pairs)."""
+    histograms do see): the default stays within 1 point of dense bad-1 (the target for real pairs). The
+    histograms keep AD-census, which the gradient cost 2.4 points; the grey-level fit after the match finds
+    the gradient and the corrected view is matched again (+0.31, docs/benchmarks.md)."""
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
     from ici_cli.simulate.radiometry import lighting_gradient

@@ -23,7 +23,9 @@ HELP = {
     "max_disparity": "Largest disparity in px (inclusive).",
     "disparity_step": "Spacing of the disparity labels in px (e.g. 0.05 for light fields).",
     "cost": "Matching cost: auto (ad_census where the views agree on grey levels, census, which only compares their "
-            "order, where exposure, gain or lighting differ), census or ad_census.",
+            "order, where exposure, gain or lighting differ; then, where a smooth local gain and offset explain "
+            "the second view's grey levels, that view corrected and matched again with ad_census), census or "
+            "ad_census.",
     "census_window": "Census window width,height (odd; at most 64 neighbours).",
     "cost_window": "Box-average the costs over this odd window before SGM (1 = off).",
     "paths": "SGM path directions: 4, 8 or 16.",
@@ -102,6 +104,7 @@ def _write_result(out, result) -> dict:
         if finite.any() else None,
         "strips": result.strips,
         "cost": result.cost or None,
+        "grey_level_fit": result.radiometry.describe() if result.radiometry is not None else None,
         "row_offset_px": result.row_offset_px,
         "row_offset_measured_px": result.row_offset_measured_px,
         "view_offsets_px": list(result.view_drift.offsets_px) if result.view_drift else None,
@@ -292,6 +295,8 @@ def match(ctx: click.Context, left, right, outdir, backend, vertical, views, ref
                  f"{results['valid_percent']} % valid before filling, disparity "
                  + ("{} … {} px, ".format(*results["disparity_range_px"]) if results["disparity_range_px"] else "none, ")
                  + (f"{results['cost']} cost, " if results.get("cost") else "")
+                 + ("second view's grey levels fitted to the first's, "
+                    if (results.get("grey_level_fit") or {}).get("matched_again_corrected") else "")
                  + (f"second view moved {results['row_offset_px']:+g} px across the epipolar lines, "
                     if results.get("row_offset_px") else "")
                  + f"{summary['timings_s'].get('match', 0):.2f} s"]

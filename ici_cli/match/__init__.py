@@ -112,6 +112,9 @@ class MatchResult:
     row_offset_measured_px: float | None = None
     # multi-view: each view's offset across the epipolar lines and its slope against the baselines (measured only)
     view_drift: object = None  # ici_cli.match.alignment.ViewDrift
+    # pairs with cost="auto" matched with AD-census: how the other view's grey levels relate to the reference's
+    # and whether it was matched again corrected (ici_cli.match.radiometry.GreyLevelFit)
+    radiometry: object = None
     # multi-view, coarse to fine: each view's weight (1: as clean as the others; the lowest over the strips)
     view_weights: list | None = None
 
@@ -231,11 +234,14 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     reference, other = _same_channels(reference, other)
     levels = grey_levels([reference, other], bits=params.bit_depth)
     reference, other = on_8bit_scale(reference, levels), on_8bit_scale(other, levels)
+    chosen = params.cost == "auto"
     params = concrete_cost(params, reference, [other])
     start = time.perf_counter()
     result = _matched(BACKENDS[backend], reference, other, params, masks)
     if params.align_rows:
         result = _aligned(BACKENDS[backend], reference, other, params, masks, result)
+    if chosen and backend == "numpy":
+        result, params = _with_grey_levels_fitted(BACKENDS[backend], reference, other, params, masks, result)
     result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
@@ -321,6 +327,35 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
     result.row_offset_px = round(applied, 3)
     result.row_offset_measured_px = None if measured is None else round(measured, 3)
     return result
+
+
+def _with_grey_levels_fitted(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
+                             masks: Masks | None, result: MatchResult) -> tuple[MatchResult, MatchParameters]:
+    """(``result``, ``params``), or the pair matched again with the other view's grey levels corrected by a smooth local gain
+    and offset fitted at the pixels ``result`` paired, where that fit explains the views' difference
+    (ici_cli.match.radiometry). ``result.radiometry`` records the fit."""
+    from ici_cli.match.alignment import resample_mask_rows, resample_rows
+    from ici_cli.match.radiometry import fit_grey_levels
+
+    start = time.perf_counter()
+    seen = resample_rows(other, result.row_offset_px) if result.row_offset_px else other  # as the match saw it
+    fitted = fit_grey_levels(reference, seen, result.disparity, result.valid)
+    if fitted is None:
+        return result, params
+    fit, corrected = fitted
+    if fit.worth_a_second_match:
+        moved = masks
+        if masks is not None and result.row_offset_px:
+            moved = Masks(masks.reference, resample_mask_rows(masks.other, result.row_offset_px))
+        # the corrected views share their grey levels: AD-census, whichever cost the histograms chose
+        params = replace(params, cost="ad_census")
+        again = _matched(matcher, reference, corrected, params, moved)
+        again.row_offset_px, again.row_offset_measured_px = result.row_offset_px, result.row_offset_measured_px
+        again.timings_s = {**result.timings_s, **{f"corrected {k}": v for k, v in again.timings_s.items()}}
+        result, fit = again, replace(fit, corrected=True)
+    result.radiometry = fit
+    result.timings_s["grey_level_fit"] = round(time.perf_counter() - start, 4)
+    return result, params
 
 
 def _costs_less(again: MatchResult, result: MatchResult) -> bool:
