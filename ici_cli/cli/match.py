@@ -350,7 +350,7 @@ def _warn_if_a_view_is_worse(result, *, reference_index: int, inputs: str) -> No
     stack_index = [i for i in range(len(result.view_weights) + 1) if i != reference_index]
     weak = [f"view {stack_index[k]} (weight {w:.2f})" for k, w in enumerate(result.view_weights) if w < 1]
     log.warning(f"{inputs}: {', '.join(weak)} matched the reference much worse than the other views (noise, "
-                "blur or another exposure there) and counted less; check that camera or sensor row")
+                "blur or dirt there) and counted less; check that camera or sensor row")
 
 
 def _warn_if_mostly_invalid(result, params, *, inputs: str, vertical: bool = False) -> None:

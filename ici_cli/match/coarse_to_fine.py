@@ -298,9 +298,9 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     edges = depth_edges(disparity, baselines)
     radius = int(np.ceil(SELECT_BAND * window_sigma))
     select = cv2.dilate(edges.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
+    weights = view_weights_at(reference, others, baselines, disparity) if reliability is None else reliability
     # normalised once over the whole image (each tile then sees the same values as without tiles)
     reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma, edges=edges)
-    weights = view_weights(reference, others, baselines, disparity, edges) if reliability is None else reliability
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
     if occlusion != "sides" or not (sides[0] and sides[1]):
         sides = [list(range(len(baselines)))]
@@ -327,7 +327,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
 
 
 #: views whose residual at the start is within this factor of the cleanest view's count fully; a noisier view
-#: (another camera's sensor, defocus, a lens out of adjustment) by the inverse of its residual's variance. Clean
+#: (another camera's sensor, defocus, a lens out of adjustment) less (:func:`view_weights`). Clean
 #: views differ by the scene alone: the sample's end views 1.5× its middle ones (they look at the parts from
 #: further aside), antinous's 1.2×; one view with sensor noise of σ 10 grey levels 5.5×
 VIEW_NOISE_TOLERANCE = 2.0
@@ -352,7 +352,7 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
     step = max(1, int(np.sqrt(h * w / 2.5e5)))  # ~250k samples are plenty for a spread
     ys, xs = np.mgrid[0:h:step, 0:w:step].astype(np.float32)
     keep = ~edges[::step, ::step]
-    ref = reference[::step, ::step] if reference.ndim == 2 else reference[::step, ::step]
+    ref = reference[::step, ::step]
     d = np.asarray(start, np.float32)[::step, ::step]
     spreads = []
     for other, b in zip(others, baselines):
@@ -385,6 +385,8 @@ def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: 
 
     from ici_cli.match.costs import grey
 
+    if len(others) < 2:  # a view is as clean as the cleanest of one
+        return [1.0] * len(others)
     start = np.nan_to_num(np.asarray(start, np.float32))
     h, w = start.shape
     rows = np.arange(0, h, max(1, int(round(h * w / 1e5))))

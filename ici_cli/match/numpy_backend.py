@@ -243,7 +243,8 @@ def strip_rows(height: int, width: int, n_labels: int, params: MatchParameters, 
 
 
 def _mean_volume(reference, others, baselines, params, cache, whole_shifts=False, reliability=None) -> np.ndarray:
-    """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight.
+    """Mean of the views' cost volumes, weighted by |baseline|**params.baseline_weight (and by each view's
+    ``reliability``, where given).
 
     Weights are quantised to 1/16 of the largest so the sum stays in uint16 integer arithmetic
     (127 · 16 per view): a float volume per view would cost four bytes per cell.
