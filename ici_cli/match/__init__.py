@@ -112,7 +112,7 @@ class MatchResult:
     row_offset_measured_px: float | None = None
     # multi-view: each view's offset across the epipolar lines and its slope against the baselines (measured only)
     view_drift: object = None  # ici_cli.match.alignment.ViewDrift
-    # pairs with cost="auto" matched with AD-census: how the other view's grey levels relate to the reference's
+    # pairs with cost="auto": how the other view's grey levels relate to the reference's at the matched pixels
     # and whether it was matched again corrected (ici_cli.match.radiometry.GreyLevelFit)
     radiometry: object = None
     # multi-view, coarse to fine: each view's weight (1: as clean as the others; the lowest over the strips)
@@ -331,9 +331,9 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
 
 def _with_grey_levels_fitted(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
                              masks: Masks | None, result: MatchResult) -> tuple[MatchResult, MatchParameters]:
-    """(``result``, ``params``), or the pair matched again with the other view's grey levels corrected by a smooth local gain
-    and offset fitted at the pixels ``result`` paired, where that fit explains the views' difference
-    (ici_cli.match.radiometry). ``result.radiometry`` records the fit."""
+    """(``result``, ``params``), or the pair matched again with AD-census and the other view's grey levels
+    corrected by a smooth local gain and offset fitted at the pixels ``result`` paired, where that fit explains
+    the views' difference (ici_cli.match.radiometry). ``result.radiometry`` records the fit."""
     from ici_cli.match.alignment import resample_mask_rows, resample_rows
     from ici_cli.match.radiometry import fit_grey_levels
 

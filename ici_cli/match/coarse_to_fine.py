@@ -397,7 +397,8 @@ def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: 
         centred = g - cv2.GaussianBlur(g, (0, 1), normalise_sigma, sigmaY=0.01, borderType=cv2.BORDER_REFLECT)
         contrast = cv2.GaussianBlur(centred * centred, (0, 1), normalise_sigma, sigmaY=0.01,
                                     borderType=cv2.BORDER_REFLECT)
-        return centred / np.sqrt(contrast + np.float32(CONTRAST_FLOOR ** 2)), contrast > np.float32(CONTRAST_FLOOR ** 2)
+        floor = np.float32(CONTRAST_FLOOR ** 2)
+        return centred / np.sqrt(contrast + floor), contrast > floor  # blank where it has no contrast of its own
 
     views = [along_rows(o) for o in others]
     return view_weights(along_rows(reference)[0], [v for v, _ in views], baselines, start[rows], edges,
@@ -534,7 +535,8 @@ def refined_disparity(reference: np.ndarray, others: list[np.ndarray], baselines
         start = np.nan_to_num(start, nan=0.5 * (params.min_disparity + params.max_disparity))
     disparity = refine(reference, others, baselines, start, low=params.min_disparity, high=params.max_disparity,
                           iterations=params.refine_iterations, window_sigma=params.refine_window,
-                          occlusion=params.occlusion, max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step,
+                          occlusion=params.occlusion,
+                          max_change=None if from_coarse else PAIR_CHANGE * params.disparity_step,
                           reliability=reliability)
     disparity = median_filter(disparity, params.median)
     # in tiles at fixed places of the whole image: OpenCV's filter bins each call's values, so one call per
