@@ -238,10 +238,11 @@ def match_pair(reference: np.ndarray, other: np.ndarray, params: MatchParameters
     params = concrete_cost(params, reference, [other])
     start = time.perf_counter()
     result = _matched(BACKENDS[backend], reference, other, params, masks)
+    seen, seen_masks = other, masks  # the other view (and masks) as the match saw them
     if params.align_rows:
-        result = _aligned(BACKENDS[backend], reference, other, params, masks, result)
+        result, seen, seen_masks = _aligned(BACKENDS[backend], reference, other, params, masks, result)
     if chosen and backend == "numpy":
-        result, params = _with_grey_levels_fitted(BACKENDS[backend], reference, other, params, masks, result)
+        result, params = _with_grey_levels_fitted(BACKENDS[backend], reference, seen, params, seen_masks, result)
     result.validity = _codes(reference, result, params)
     result.timings_s["match"] = round(time.perf_counter() - start, 4)
     result.grey_levels, result.cost = levels, params.cost if backend == "numpy" else ""
@@ -285,9 +286,10 @@ REALIGNMENT_TOLERANCE = 0.05
 
 
 def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
-             masks: Masks | None, result: MatchResult) -> MatchResult:
-    """``result``, or the pair matched again with the other view moved across the rows by the offset its
-    match measures (ici_cli.match.alignment), while that offset is above ROW_OFFSET_TOLERANCE.
+             masks: Masks | None, result: MatchResult) -> tuple[MatchResult, np.ndarray, Masks | None]:
+    """(``result``, ``other``, ``masks``), or the pair matched again with the other view moved across the rows
+    by the offset its match measures (ici_cli.match.alignment), while that offset is above
+    ROW_OFFSET_TOLERANCE, with the moved view and masks the match saw.
 
     A re-match is kept only where its matched pixels cost less on average than before, on the pixels both
     matched (the same cost function, so the two are comparable): a measure misled by a poor match cannot make
@@ -299,6 +301,7 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
 
     start = time.perf_counter()
     applied, measured, current = 0.0, None, other  # current: the other view moved by what is applied
+    current_masks = masks
     before = None  # (applied, residual) of the round before
     for _ in range(ALIGNMENT_ROUNDS):
         offset = row_offset(reference, current, result.disparity, result.valid, window=tuple(params.census_window))
@@ -322,34 +325,30 @@ def _aligned(matcher: Callable, reference: np.ndarray, other: np.ndarray, params
         if not _costs_less(again, result):
             break
         before = (applied, residual)
-        result, applied, current = again, trial, view
+        result, applied, current, current_masks = again, trial, view, moved
     result.timings_s["row_alignment"] = round(time.perf_counter() - start, 4)
     result.row_offset_px = round(applied, 3)
     result.row_offset_measured_px = None if measured is None else round(measured, 3)
-    return result
+    return result, current, current_masks
 
 
 def _with_grey_levels_fitted(matcher: Callable, reference: np.ndarray, other: np.ndarray, params: MatchParameters,
                              masks: Masks | None, result: MatchResult) -> tuple[MatchResult, MatchParameters]:
+    # ``other`` and ``masks``: as ``result``'s match saw them (moved across the rows where it was re-aligned)
     """(``result``, ``params``), or the pair matched again with AD-census and the other view's grey levels
     corrected by a smooth local gain and offset fitted at the pixels ``result`` paired, where that fit explains
     the views' difference (ici_cli.match.radiometry). ``result.radiometry`` records the fit."""
-    from ici_cli.match.alignment import resample_mask_rows, resample_rows
     from ici_cli.match.radiometry import fit_grey_levels
 
     start = time.perf_counter()
-    seen = resample_rows(other, result.row_offset_px) if result.row_offset_px else other  # as the match saw it
-    fitted = fit_grey_levels(reference, seen, result.disparity, result.valid)
+    fitted = fit_grey_levels(reference, other, result.disparity, result.valid)
     if fitted is None:
         return result, params
     fit, corrected = fitted
     if fit.worth_a_second_match:
-        moved = masks
-        if masks is not None and result.row_offset_px:
-            moved = Masks(masks.reference, resample_mask_rows(masks.other, result.row_offset_px))
         # the corrected views share their grey levels: AD-census, whichever cost the histograms chose
         params = replace(params, cost="ad_census")
-        again = _matched(matcher, reference, corrected, params, moved)
+        again = _matched(matcher, reference, corrected, params, masks)
         again.row_offset_px, again.row_offset_measured_px = result.row_offset_px, result.row_offset_measured_px
         again.timings_s = {**result.timings_s, **{f"corrected {k}": v for k, v in again.timings_s.items()}}
         result, fit = again, replace(fit, corrected=True)
