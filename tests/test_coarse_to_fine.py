@@ -455,16 +455,16 @@ def test_heights_clamped_at_an_end_of_their_range_are_pointed_out(tmp_path, samp
 def test_a_view_much_noisier_than_the_others_is_weighted_down():
     """view_weights: views of one texture as clean as each other count fully; a view with sensor noise of
     σ 12 grey levels (the others 0.5) counts less than a tenth."""
-    from ici_cli.match.coarse_to_fine import view_weights_at
+    from ici_cli.match.coarse_to_fine import view_weights
 
     truth = np.full((96, 240), 3.0, np.float32)
     baselines = [-2.0, -1.0, 0.0, 1.0, 2.0]
     views = _views(truth, baselines, seed=4)
     reference, others = views[2], [views[k] for k in (0, 1, 3, 4)]
-    assert view_weights_at(reference, others, [-2.0, -1.0, 1.0, 2.0], truth) == [1.0] * 4
+    assert view_weights(reference, others, [-2.0, -1.0, 1.0, 2.0], truth) == [1.0] * 4
     rng = np.random.default_rng(9)
     others[3] = np.clip(others[3] + rng.normal(0, 12, others[3].shape), 0, 255).astype(np.uint8)
-    weights = view_weights_at(reference, others, [-2.0, -1.0, 1.0, 2.0], truth)
+    weights = view_weights(reference, others, [-2.0, -1.0, 1.0, 2.0], truth)
     assert weights[:3] == [1.0] * 3 and weights[3] < 0.1, weights
 
 

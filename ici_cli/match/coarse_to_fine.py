@@ -168,19 +168,27 @@ def _runs(mask: np.ndarray, gap: int) -> list[tuple[int, int]]:
     return runs
 
 
-def normalised(image: np.ndarray, sigma: float) -> np.ndarray:
-    """Zero-mean, unit-contrast grey image in a Gaussian window of ``sigma`` px (float32, same shape)."""
+def normalised(image: np.ndarray, sigma: float, *, along_rows: bool = False,
+               textured: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Zero-mean, unit-contrast grey image in a Gaussian window of ``sigma`` px (float32, same shape).
+
+    ``along_rows``: the window along each row alone (rows picked out of an image, each on its own);
+    ``textured``: also return where the image has contrast of its own above the floor (H, W) bool (blank
+    parts, no data, have none)."""
     import cv2
 
     from ici_cli.match.costs import grey
 
+    window = (0, 1) if along_rows else (0, 0)  # a kernel one row high, or σ both ways
     g = grey(image)
-    centred = g - cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-    contrast = cv2.GaussianBlur(centred * centred, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
-    contrast += np.float32(CONTRAST_FLOOR ** 2)  # in place: these are whole strips of megapixels
+    centred = g - cv2.GaussianBlur(g, window, sigma, borderType=cv2.BORDER_REFLECT)
+    contrast = cv2.GaussianBlur(centred * centred, window, sigma, borderType=cv2.BORDER_REFLECT)
+    floor = np.float32(CONTRAST_FLOOR ** 2)
+    has_contrast = contrast > floor if textured else None
+    contrast += floor  # in place: these are whole strips of megapixels
     np.sqrt(contrast, out=contrast)
     centred /= contrast
-    return centred
+    return (centred, has_contrast) if textured else centred
 
 
 #: the cubic B-spline's interpolation prefilter, √3·z^|k| with z = √3 − 2, truncated where |z|^k < 1e-4
@@ -298,7 +306,7 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     edges = depth_edges(disparity, baselines)
     radius = int(np.ceil(SELECT_BAND * window_sigma))
     select = cv2.dilate(edges.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
-    weights = view_weights_at(reference, others, baselines, disparity) if reliability is None else reliability
+    weights = view_weights(reference, others, baselines, disparity) if reliability is None else reliability
     # normalised once over the whole image (each tile then sees the same values as without tiles)
     reference, others = edge_aware_normalised(reference, others, baselines, disparity, normalise_sigma, edges=edges)
     sides = [[k for k, b in enumerate(baselines) if b < 0], [k for k, b in enumerate(baselines) if b > 0]]
@@ -334,10 +342,12 @@ VIEW_NOISE_TOLERANCE = 2.0
 
 
 def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], start: np.ndarray,
-                 edges: np.ndarray, textured: list[np.ndarray] | None = None) -> list[float]:
+                 normalise_sigma: float = 3.0) -> list[float]:
     """Each view's weight in the matching: 1 for views about as clean as the cleanest, less for a view whose
-    residual against the reference at the ``start`` disparity is larger (images normalised; the median
-    |residual| away from depth edges, ``edges``).
+    residual against the reference at the ``start`` disparity (H, W) px is larger: the median |residual| of
+    the views normalised along their rows (σ ``normalise_sigma`` px), on ~100k pixels of evenly spaced rows
+    (a spread needs no more; the whole strip's normalisation took a tenth of its match), away from the start's
+    depth edges and from a view's own blank part (no data there says nothing of its noise).
 
     Summed with equal weights, one noisy view of nine pulled the estimate towards its noise: on HCI antinous
     with one end view given sensor noise of σ 10 grey levels, BadPix(0.07) went 5.98 → 10.81 %. A view within
@@ -348,61 +358,29 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
     antinous 7.01 %; with the fourth power 10 µm and 6.65 % (its 8 clean views alone: 6.61 %)."""
     import cv2
 
+    if len(others) < 2:  # a view is as clean as the cleanest of one
+        return [1.0] * len(others)
+    start = np.nan_to_num(np.asarray(start, np.float32))
     h, w = start.shape
-    step = max(1, int(np.sqrt(h * w / 2.5e5)))  # ~250k samples are plenty for a spread
-    ys, xs = np.mgrid[0:h:step, 0:w:step].astype(np.float32)
-    keep = ~edges[::step, ::step]
-    ref = reference[::step, ::step]
-    d = np.asarray(start, np.float32)[::step, ::step]
+    rows = np.arange(0, h, max(1, int(round(h * w / 1e5))))
+    d = start[rows]
+    keep = ~depth_edges(d, baselines)
+    ys, xs = np.mgrid[0:rows.size, 0:w].astype(np.float32)
+    ref = normalised(reference[rows], normalise_sigma, along_rows=True)
     spreads = []
     for other, b in zip(others, baselines):
+        view, textured = normalised(other[rows], normalise_sigma, along_rows=True, textured=True)
         x = xs - d * np.float32(b)
-        seen = keep & (x >= 2) & (x <= w - 3)
-        if textured is not None:  # a view's own blank part (no data there) says nothing of its noise
-            k = len(spreads)
-            seen &= cv2.remap(textured[k].astype(np.uint8), x, ys, cv2.INTER_NEAREST,
-                              borderMode=cv2.BORDER_REPLICATE).astype(bool)
-        sample = cv2.remap(np.ascontiguousarray(other, np.float32), x, ys, cv2.INTER_CUBIC,
-                           borderMode=cv2.BORDER_REPLICATE)
-        residual = np.abs(sample - ref)
-        if residual.ndim == 3:
-            residual = residual.mean(axis=2)
-        spreads.append(float(np.median(residual[seen])) if seen.sum() > 100 else np.nan)
+        seen = keep & (x >= 2) & (x <= w - 3) & cv2.remap(textured.astype(np.uint8), x, ys, cv2.INTER_NEAREST,
+                                                          borderMode=cv2.BORDER_REPLICATE).astype(bool)
+        sample = cv2.remap(view, x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        spreads.append(float(np.median(np.abs(sample - ref)[seen])) if seen.sum() > 100 else np.nan)
     finite = [s for s in spreads if np.isfinite(s) and s > 0]
     if not finite:
         return [1.0] * len(others)
     cleanest = min(finite)
     return [1.0 if not np.isfinite(s) or s <= VIEW_NOISE_TOLERANCE * cleanest
             else float((VIEW_NOISE_TOLERANCE * cleanest / s) ** 4) for s in spreads]
-
-
-def view_weights_at(reference: np.ndarray, others: list[np.ndarray], baselines: list[float],
-                    start: np.ndarray, normalise_sigma: float = 3.0) -> list[float]:
-    """:func:`view_weights` of the raw views at ``start``, measured on ~100k pixels of evenly spaced rows (the
-    rows normalised along themselves over σ ``normalise_sigma`` px: a spread needs no more, and the whole
-    strip's normalisation took a tenth of its match)."""
-    import cv2
-
-    from ici_cli.match.costs import grey
-
-    if len(others) < 2:  # a view is as clean as the cleanest of one
-        return [1.0] * len(others)
-    start = np.nan_to_num(np.asarray(start, np.float32))
-    h, w = start.shape
-    rows = np.arange(0, h, max(1, int(round(h * w / 1e5))))
-    edges = depth_edges(start[rows], baselines)
-
-    def along_rows(image):
-        g = np.ascontiguousarray(grey(image[rows]), np.float32)
-        centred = g - cv2.GaussianBlur(g, (0, 1), normalise_sigma, sigmaY=0.01, borderType=cv2.BORDER_REFLECT)
-        contrast = cv2.GaussianBlur(centred * centred, (0, 1), normalise_sigma, sigmaY=0.01,
-                                    borderType=cv2.BORDER_REFLECT)
-        floor = np.float32(CONTRAST_FLOOR ** 2)
-        return centred / np.sqrt(contrast + floor), contrast > floor  # blank where it has no contrast of its own
-
-    views = [along_rows(o) for o in others]
-    return view_weights(along_rows(reference)[0], [v for v, _ in views], baselines, start[rows], edges,
-                        textured=[t for _, t in views])
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
@@ -460,19 +438,16 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 r = value
                 r -= ref[block]
                 bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
+                # the view's weight (view_weights), applied only where it is not 1 (the weights of clean views)
                 wk = np.float32(weights[k])
                 if not whole[k]:
                     x += np.float32(first_column)  # … in the image: the view sees nothing outside it
                     inside = ((x >= 0) & (x <= image_width - 1)).astype(np.float32)
-                    if wk != 1:
-                        inside *= wk
                     r *= inside
+                    if wk != 1:
+                        inside *= wk  # now the weight where the view sees, 0 elsewhere
                     n += inside
-                    rr += r * r / wk if wk != 1 else r * r
-                elif wk != 1:
-                    rr += wk * (r * r)
-                else:
-                    rr += r * r
+                rr += r * r if wk == 1 else wk * (r * r)
                 if last:
                     continue
                 # J = ∂r/∂d = −b · g with g the template slope (below): J·J = b²·g², J·r = −g·b·r
@@ -481,7 +456,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 else:
                     bb += np.float32(b * b) * inside
                     slopes += slope * inside
-                br += np.float32(b * wk if whole[k] else b) * r
+                br += np.float32(b * wk) * r
         if not last:
             for bb, br, _, n, slopes in totals:
                 template = slopes

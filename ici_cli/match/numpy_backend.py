@@ -528,7 +528,7 @@ def _strip_images(task: StripTask) -> tuple[np.ndarray, list[np.ndarray], Masks 
 
 def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
     """Match one strip: its maps inside ``keep`` (None when written to the shared maps) and its timings (s)."""
-    from ici_cli.match.coarse_to_fine import refined_disparity, view_weights_at
+    from ici_cli.match.coarse_to_fine import refined_disparity, view_weights
 
     reference_part, others_part, masks_part = _strip_images(task)
     params, search, pair = task.params, task.search, task.pair
@@ -537,30 +537,30 @@ def _match_strip(task: StripTask) -> tuple[MatchResult | None, dict]:
         if masks_part is not None:
             masks_part = Masks(transpose_image(masks_part.reference), transpose_image(masks_part.other))
     timings: dict = {}
-    t = time.perf_counter()
-    if pair:
-        costs = cost_volume(reference_part, others_part[0], params)
-        if masks_part is not None:
-            mask_costs(costs, params.labels, masks_part, COST_MAX)
-    else:
-        costs = multi_view_volume(reference_part, others_part, task.baselines, search, whole_shifts=task.fine)
-    timings["cost"] = time.perf_counter() - t
-    result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
-                                     baselines=tuple(task.baselines), masks=masks_part)
-    del costs
+
+    def discrete(reliability=None):  # the costs (views weighted by ``reliability``) and their disparities
+        t = time.perf_counter()
+        if pair:
+            costs = cost_volume(reference_part, others_part[0], params)
+            if masks_part is not None:
+                mask_costs(costs, params.labels, masks_part, COST_MAX)
+        else:
+            costs = multi_view_volume(reference_part, others_part, task.baselines, search, whole_shifts=task.fine,
+                                      reliability=reliability)
+        timings["cost"] = timings.get("cost", 0.0) + time.perf_counter() - t
+        return disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
+                                       baselines=tuple(task.baselines), masks=masks_part)
+
+    result = discrete()
     reliability = None
     if task.fine:
         # a view much noisier than the others (another sensor, defocus) is judged at the coarse match and,
         # where one is, the coarse match is made again with it weighted down
         t = time.perf_counter()
-        reliability = view_weights_at(reference_part, others_part, task.baselines, result.disparity)
-        if min(reliability) < 1:
-            costs = multi_view_volume(reference_part, others_part, task.baselines, search, whole_shifts=True,
-                                      reliability=reliability)
-            result = disparities_from_volume(costs, grey(reference_part), search, timings, left_right=pair,
-                                             baselines=tuple(task.baselines), masks=masks_part)
-            del costs
+        reliability = view_weights(reference_part, others_part, task.baselines, result.disparity)
         timings["view_weights"] = time.perf_counter() - t
+        if min(reliability) < 1:
+            result = discrete(reliability)
         for k, weight in enumerate(reliability):
             timings[f"{WEIGHT_KEY}{k}"] = weight
     if task.fine or task.continuous:
