@@ -380,9 +380,10 @@ def test_the_weighted_median_in_tiles_is_the_same_in_a_strip_as_in_the_whole_ima
 @pytest.mark.shared_data
 def test_all_nine_views_of_a_light_field_row_and_column_beat_the_best_pair_twice():
     """HCI antinous: the 9 views of the centre row, and of the centre column, matched coarse to fine with the
-    weighted median after the refinement (``--denoise weighted_median --denoise-radius 6``) are at least 2×
-    better in BadPix(0.07) than the best of the 8 pairs with the reference (the target of the multi-view
-    search; the HCI benchmark's BadPix(0.07), 15 px border): 2.35× / 2.18×. The defaults reach 2.07× / 1.99×."""
+    defaults, and with the weighted median after the refinement (``--denoise weighted_median --denoise-radius
+    6``), are at least 2× better in BadPix(0.07) than the best of the 8 pairs with the reference (the target of
+    the multi-view search; the HCI benchmark's BadPix(0.07), 15 px border): the defaults 2.10× / 2.13× (with
+    AD-census as the coarse cost, before census became the default there, 2.07× / 1.99×)."""
     from conftest import shared_dataset
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_pfm
@@ -402,9 +403,10 @@ def test_all_nine_views_of_a_light_field_row_and_column_beat_the_best_pair_twice
                                  denoise="weighted_median", denoise_radius=6)
         pairs = [bad(match_views(views[40], [views[i]], [b], dataclasses.replace(params, search="full", denoise="none"),
                                  transpose=axis == "column").disparity) for i, b in zip(others, baselines)]
-        nine = bad(match_views(views[40], [views[i] for i in others], baselines, params,
-                               transpose=axis == "column").disparity)
-        assert nine * 2 <= min(pairs), (axis, nine, min(pairs))
+        for nine_views in (dataclasses.replace(params, denoise="none"), params):
+            nine = bad(match_views(views[40], [views[i] for i in others], baselines, nine_views,
+                                   transpose=axis == "column").disparity)
+            assert nine * 2 <= min(pairs), (axis, nine_views.denoise, nine, min(pairs))
 
 
 def test_a_match_stopped_by_sigterm_leaves_no_shared_memory_behind(sample_stack, tmp_path):
@@ -495,6 +497,44 @@ def test_one_noisy_view_of_a_light_field_row_does_not_pull_the_others_down():
         result = match_views(views[40], [views[i] for i in others], [ids.index(i) - 4 for i in others], params)
         scores[name] = bad(result.disparity)
     assert scores["all"] <= 1.1 * scores["clean"], scores
+
+
+@pytest.mark.shared_data
+def test_each_view_under_its_own_lighting_does_not_change_a_light_field_row():
+    """HCI antinous, the centre row, each view under a lighting gradient of its own (±10 % across the image, in
+    a direction 40° further round per view, as the lamps of a rig or the sensor rows of a line-scan camera see
+    the part): the default matches the 9 views within 0.5 points of BadPix(0.07) of the views as recorded
+    (HCI's measure against its ground truth, 15 px border): 5.88 → 6.17 %. With AD-census as the coarse cost,
+    which the views' histograms alone would choose (they hardly move), 5.98 → 7.38 %."""
+    from conftest import shared_dataset
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_pfm
+
+    folder = shared_dataset("hci_4d_lf") / "antinous"
+    truth = read_pfm(folder / "gt_disp_lowres.pfm")
+
+    def bad(d):
+        return 100 * float(np.mean(~(np.abs(d - truth)[15:-15, 15:-15] <= 0.07)))
+
+    ids = [36 + i for i in range(9)]
+    views = {i: read_image(folder / f"input_Cam{i:03d}.png").astype(np.float32) for i in ids}
+    h, w = views[40].shape[:2]
+    y, x = np.mgrid[0:h, 0:w]
+
+    def lit(view, k):
+        angle = np.deg2rad(40 * k)
+        gain = 1 + 0.1 * ((x - w / 2) * np.cos(angle) + (y - h / 2) * np.sin(angle)) / (max(h, w) / 2)
+        return np.clip(view * (gain[..., None] if view.ndim == 3 else gain), 0, 255)
+
+    params = MatchParameters(min_disparity=-3.5, max_disparity=3.5, disparity_step=0.05, p1=8)
+    others = [i for i in ids if i != 40]
+    scores = []
+    for stack in (views, {i: lit(views[i], n) for n, i in enumerate(ids)}):
+        # PROVENANCE.md: view k steps from Cam040 shifts by k·d
+        result = match_views(stack[40], [stack[i] for i in others], [ids.index(i) - 4 for i in others], params)
+        assert result.cost == "census"
+        scores.append(bad(result.disparity))
+    assert scores[1] <= scores[0] + 0.5, scores
 
 
 def test_a_noisy_sensor_row_is_weighted_down_and_named(tmp_path, sample_stack):

@@ -180,6 +180,24 @@ def concrete_cost(params: "MatchParameters", reference: np.ndarray, others: list
     return replace(params, cost="ad_census" if same else "census")
 
 
+def views_cost(params: "MatchParameters", reference: np.ndarray, others: list[np.ndarray],
+               baselines: list[float]) -> "MatchParameters":
+    """:func:`concrete_cost` for several views: census for a coarse-to-fine search, whatever the histograms say.
+
+    There the cost only has to find the basin of each pixel on the coarse grid; the refinement that follows
+    compares the views locally normalised, so a gain or offset between them does not reach it. AD-census's
+    absolute difference gained nothing there and is what a view's own lighting breaks without moving its
+    histogram: on HCI antinous's centre row (9 views) census gives BadPix(0.07) 5.88 % against AD-census's
+    5.98, the column 5.49 against 5.87, the line-scan sample's steps 0.8 against 1.1 µm RMS, and with each view
+    under its own ±10 % lighting gradient AD-census lost 3.1 points, census none (docs/benchmarks.md).
+    """
+    from ici_cli.match.coarse_to_fine import uses_coarse_to_fine
+
+    if params.cost == "auto" and uses_coarse_to_fine(params, baselines):
+        return replace(params, cost="census")
+    return concrete_cost(params, reference, others)
+
+
 #: the maps of a MatchResult, in its field order
 MAPS = ("disparity", "valid", "score", "confidence", "validity")
 
@@ -403,7 +421,7 @@ def match_views(reference: np.ndarray, others: list[np.ndarray], baselines: list
         raise ValueError(f"disparity range × baseline reaches {limit:g} px, wider than the image ({width} px)")
     levels = grey_levels([reference, *others], bits=params.bit_depth)
     reference, others = on_8bit_scale(reference, levels), [on_8bit_scale(o, levels) for o in others]
-    params = concrete_cost(params, reference, others)
+    params = views_cost(params, reference, others, baselines)
     start = time.perf_counter()
     # a transposed stack is long along x (the triggers): its strips are cut across x, each transposed in its
     # worker (the images' rows), and the maps and their validity codes come back in the images' orientation
