@@ -121,14 +121,13 @@ def test_fusion_on_the_orthogonal_rig(orthogonal_matches, method):
                                                  _mean_error(v.disparity, truth, far))
 
 
-@pytest.mark.parametrize("method", [
-    "evidence",
-    pytest.param("fault", marks=pytest.mark.xfail(
-        reason="Meier et al.'s constants reach 0.27× (docs/benchmarks.md): the fault score grows the vertical "
-               "pair's own fattening of the bars into the region it takes", strict=True))])
+@pytest.mark.parametrize("method", ["evidence", "fault"])
 def test_fusion_target_on_thin_structures(orthogonal_matches, method):
     """Thin structures of both orientations: fused ≤ 0.25× the mean error of the pair that fails there, and
-    texture 25 px from any structure not degraded (≤ 1.02× the better pair)."""
+    texture 25 px from any structure not degraded (≤ 1.02× the better pair). Measured: the evidence fusion
+    0.143× / 0.035×, Meier et al.'s 0.181× / 0.038× (0.272× before the matcher told occlusions from
+    mismatches when it filled its holes: the vertical pair's filled bars were fattened into the region the
+    fault score gives it)."""
     import cv2
 
     h, v, truth, both, horizontal, vertical, reference = orthogonal_matches

@@ -275,3 +275,48 @@ def test_fast_subpixel_census_recovers_fractional_disparity():
     params = MatchParameters(min_disparity=2, max_disparity=10, disparity_step=0.1, p1=8, subpixel_census=False)
     result = match_pair(left, right, params)
     assert np.median(np.abs(result.disparity[4:-4, 24:-4] - 6.3)) < 0.1
+
+
+def test_holes_left_of_a_foreground_edge_take_the_background():
+    """The left view's occlusion: a hole between background (10 px) on its left and a foreground edge (30 px)
+    on its right is the background the right view cannot see, whatever lies above and below it."""
+    from ici_cli.match.refine import fill_holes
+
+    disparity = np.full((9, 40), 10.0, np.float32)
+    disparity[:, 20:] = 30.0
+    valid = np.ones_like(disparity, bool)
+    valid[:, 14:20] = False  # the whole band: nothing above or below either
+    valid[4, 10:14] = False  # and a wider hole on one row, with background above and below
+    filled = fill_holes(disparity, valid)
+    assert np.all(filled[:, 14:20] == 10.0) and np.all(filled[4, 10:14] == 10.0)
+
+
+def test_a_mismatch_inside_a_surface_takes_the_surface_not_its_neighbour_behind():
+    """A mismatch (no foreground edge on its right): a hole at the right edge of an object (30 px), between the
+    object on its left and the background (10 px) on its right, with the object above and below it, takes
+    the object's disparity (the second lowest of its four neighbours) where its own disparity is out of their
+    range, and keeps its own where it is within it; the row's lower value alone, as before, put the background
+    there."""
+    from ici_cli.match.refine import fill_holes
+
+    disparity = np.full((11, 40), 10.0, np.float32)
+    disparity[:, 10:25] = 30.0  # an object whose right edge is at column 25
+    valid = np.ones_like(disparity, bool)
+    valid[5, 20:27] = False  # a hole across that edge on one row, its own disparities wrong (outside 10 … 30)
+    disparity[5, 20:27] = 55.0
+    filled = fill_holes(disparity, valid)
+    assert np.all(filled[5, 20:25] == 30.0), filled[5]
+    assert np.all(filled[5, 25:27] == 10.0), filled[5]  # below and above it is background there: 10 of 10, 10, 30
+    disparity[5, 20:27] = 29.5  # its own disparities within the neighbours': kept
+    assert np.all(fill_holes(disparity, valid)[5, 20:27] == 29.5)
+
+
+def test_filling_reaches_rows_and_columns_without_a_valid_pixel():
+    from ici_cli.match.refine import fill_holes
+
+    disparity = np.arange(30, dtype=np.float32).reshape(5, 6)
+    valid = np.zeros_like(disparity, bool)
+    valid[1, 2] = True
+    filled = fill_holes(disparity, valid)
+    assert np.all(filled == 8.0)
+    assert np.isnan(fill_holes(disparity, np.zeros_like(valid))).all()

@@ -113,29 +113,67 @@ def remove_speckles(disparity: np.ndarray, valid: np.ndarray, *, max_size: int, 
     return valid & (fixed != -16)
 
 
-def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Fill invalid pixels from the nearest valid pixels left and right on their row, taking the smaller
-    disparity (the background: holes are mostly occlusions, which belong to the farther surface).
+def _nearest_valid(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The disparity of the nearest valid pixel to the left of each pixel on its row (itself where valid),
+    +inf where there is none."""
+    h, w = disparity.shape
+    index = np.where(valid, np.arange(w)[None, :], -1)
+    np.maximum.accumulate(index, axis=1, out=index)
+    values = disparity[np.arange(h)[:, None], np.clip(index, 0, w - 1)]
+    return np.where(index >= 0, values, np.inf)
 
-    Rows without any valid pixel are filled from the nearest row that has one.
+
+def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill invalid pixels from the nearest valid pixels to their left, right, above and below, telling the
+    left view's occlusions from mismatches as Hirschmüller (2008) does.
+
+    A hole whose nearest valid pixel on the right is nearer the camera (its disparity more than 1 px larger)
+    than the one on the left lies where the left view sees past a foreground edge that hides it from the
+    right view: it belongs to the background and takes the left pixel's disparity (at the image's ends, the
+    side there is). Any other hole is a mismatch (weak texture, a repeated pattern, a speckle, a failed
+    left-right check inside a surface): it keeps its own disparity where that lies between the lowest and the
+    highest of the four nearest valid disparities, and takes the second lowest of them otherwise: towards the
+    background, as holes mostly are, but not the single lowest, which one wrong pixel decides. Dense bad-1 on
+    Middlebury against the left or right pixel's lower value alone: Tsukuba 3.13 → 2.88 %, Piano 15.77 →
+    15.43, Piano im1L 29.09 → 28.23, the others within 0.08 points (docs/benchmarks.md).
+    Pixels that no valid pixel lies in line with (whole rows and columns without one) take the nearest valid
+    row's filled value.
     """
     h, w = disparity.shape
-    columns = np.arange(w)[None, :].repeat(h, axis=0)
-    left = np.where(valid, columns, -1)
-    np.maximum.accumulate(left, axis=1, out=left)
-    right = np.where(valid, columns, w)
-    right = np.minimum.accumulate(right[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(h)[:, None]
-    from_left = np.where(left >= 0, disparity[rows, np.clip(left, 0, w - 1)], np.inf)
-    from_right = np.where(right < w, disparity[rows, np.clip(right, 0, w - 1)], np.inf)
-    filled = np.where(valid, disparity, np.minimum(from_left, from_right))
-    empty = ~np.isfinite(filled).any(axis=1)
-    if empty.all():
+    if not valid.any():
         return np.full((h, w), np.nan, np.float32)
-    if empty.any():
+    d = np.where(valid, disparity, np.inf).astype(np.float32)
+    left = _nearest_valid(d, valid)
+    right = _nearest_valid(d[:, ::-1], valid[:, ::-1])[:, ::-1]
+    up = _nearest_valid(d.T, valid.T).T
+    down = _nearest_valid(d.T[:, ::-1], valid.T[:, ::-1])[:, ::-1].T
+    # the second lowest of four values (+inf where a direction has none), by min/max alone
+    low_a, high_a = np.minimum(left, right), np.maximum(left, right)
+    low_b, high_b = np.minimum(up, down), np.maximum(up, down)
+    lowest = np.minimum(low_a, low_b)
+    second = np.minimum(np.maximum(low_a, low_b), np.minimum(high_a, high_b))
+    second = np.where(np.isfinite(second), second, lowest)
+    # a foreground edge on the right, or only one side on the row (inf − inf and −inf are not ≤ 1 here)
+    with np.errstate(invalid="ignore"):
+        occluded = ~(right - left <= 1.0) | ~np.isfinite(left)
+    side = np.where(np.isfinite(left), left, right)
+    # a mismatch whose own (unchecked) disparity lies within its neighbours' keeps it: the matcher's estimate,
+    # sub-pixel, where it agrees with the surface around it (a value taken from a neighbour is whole pixels
+    # off wherever the surface is slanted)
+    def or_minus_inf(a):
+        return np.where(np.isfinite(a), a, -np.inf)
+
+    highest = np.maximum(np.maximum(or_minus_inf(left), or_minus_inf(right)),
+                         np.maximum(or_minus_inf(up), or_minus_inf(down)))
+    with np.errstate(invalid="ignore"):
+        second = np.where((disparity >= lowest) & (disparity <= highest), disparity, second)
+    filled = np.where(valid, d, np.where(occluded & np.isfinite(side), side, second))
+    empty = ~np.isfinite(filled).all(axis=1)
+    if empty.any():  # rows still holding a pixel no valid pixel lies in line with: the nearest whole row's
         good = np.flatnonzero(~empty)
         nearest = good[np.clip(np.searchsorted(good, np.arange(h)), 0, good.size - 1)]
-        filled[empty] = filled[nearest[empty]]
+        missing = ~np.isfinite(filled)
+        filled[missing] = filled[nearest[:, None].repeat(w, 1)[missing], np.nonzero(missing)[1]]
     return filled.astype(np.float32)
 
 
