@@ -160,8 +160,8 @@ def test_motorcycle_is_matched_at_its_rows_offset():
 @pytest.mark.parametrize("offset", [0.5, -1.0])
 def test_a_middlebury_pair_moved_across_its_rows_keeps_its_accuracy(offset):
     """Tsukuba (Middlebury v2, one camera moved along a rail: its rows agree) with its right view moved by a
-    rectification's error: dense bad-1 within 0.3 points of the pair as given (3.13 %, ground truth ×16,
-    PROVENANCE.md); without the alignment 5.5 % at +0.5 px and 8.8 % at −1 px."""
+    rectification's error: dense bad-1 within 0.3 points of the pair as given (2.88 %, ground truth ×16,
+    PROVENANCE.md; moved: 3.01 and 2.93 %); without the alignment 5.4 % at +0.5 px and 8.5 % at −1 px."""
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
 
