@@ -306,7 +306,7 @@ def test_a_mismatch_inside_a_surface_takes_the_surface_not_its_neighbour_behind(
     disparity[5, 20:27] = 55.0
     filled = fill_holes(disparity, valid)
     assert np.all(filled[5, 20:25] == 30.0), filled[5]
-    assert np.all(filled[5, 25:27] == 10.0), filled[5]  # below and above it is background there: 10 of 10, 10, 30
+    assert np.all(filled[5, 25:27] == 10.0), filled[5]  # its neighbours there 30, 10, 10, 10: the second lowest 10
     disparity[5, 20:27] = 29.5  # its own disparities within the neighbours': kept
     assert np.all(fill_holes(disparity, valid)[5, 20:27] == 29.5)
 

@@ -189,7 +189,7 @@ def views_cost(params: "MatchParameters", reference: np.ndarray, others: list[np
     absolute difference gained nothing there and is what a view's own lighting breaks without moving its
     histogram: on HCI antinous's centre row (9 views) census gives BadPix(0.07) 5.88 % against AD-census's
     5.98, the column 5.49 against 5.87, the line-scan sample's steps 0.8 against 1.1 µm RMS, and with each view
-    under its own ±10 % lighting gradient AD-census lost 3.1 points, census none (docs/benchmarks.md).
+    of the row under its own ±10 % lighting gradient census 6.17 %, AD-census 7.38 (docs/benchmarks.md).
     """
     from ici_cli.match.coarse_to_fine import uses_coarse_to_fine
 

@@ -160,14 +160,10 @@ def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     # a mismatch whose own (unchecked) disparity lies within its neighbours' keeps it: the matcher's estimate,
     # sub-pixel, where it agrees with the surface around it (a value taken from a neighbour is whole pixels
     # off wherever the surface is slanted)
-    def or_minus_inf(a):
-        return np.where(np.isfinite(a), a, -np.inf)
-
-    highest = np.maximum(np.maximum(or_minus_inf(left), or_minus_inf(right)),
-                         np.maximum(or_minus_inf(up), or_minus_inf(down)))
+    highest = np.max(np.where(np.isfinite([left, right, up, down]), [left, right, up, down], -np.inf), axis=0)
     with np.errstate(invalid="ignore"):
-        second = np.where((disparity >= lowest) & (disparity <= highest), disparity, second)
-    filled = np.where(valid, d, np.where(occluded & np.isfinite(side), side, second))
+        mismatch = np.where((disparity >= lowest) & (disparity <= highest), disparity, second)
+    filled = np.where(valid, d, np.where(occluded & np.isfinite(side), side, mismatch))
     empty = ~np.isfinite(filled).all(axis=1)
     if empty.any():  # rows still holding a pixel no valid pixel lies in line with: the nearest whole row's
         good = np.flatnonzero(~empty)
