@@ -41,7 +41,8 @@ HELP = {
     "speckle_size": "Invalidate connected regions up to this many px that differ from their surroundings.",
     "speckle_range": "Disparity difference (px) that separates speckle regions.",
     "median": "Median filter size on the disparity (1, 3 or 5).",
-    "fill": "Fill invalid pixels (from the background side) for a dense map.",
+    "fill": "Fill invalid pixels for a dense map: occlusions from the background side, mismatches from their "
+            "four nearest valid neighbours (Hirschmüller 2008).",
     "denoise": "Edge-aware denoising of the dense map: none or weighted_median (guided by the reference).",
     "denoise_radius": "Window radius of the weighted median, px.",
     "max_memory": "Memory budget in bytes for the volumes; larger images run in overlapping strips.",
