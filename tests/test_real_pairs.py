@@ -115,6 +115,39 @@ def test_a_mild_lighting_gradient_does_not_slip_past_the_choice_of_cost():
     assert abs(moved - base) <= 1.0, f"{base:.2f} → {moved:.2f}"
 
 
+@pytest.mark.shared_data
+@pytest.mark.parametrize("exponent", [0.7, 1.4])
+def test_another_cameras_tone_curve_is_fitted_before_the_second_match(exponent):
+    """Tsukuba with its right view through a gamma of 0.7 or 1.4 (another camera's tone curve): the default stays
+    within 1 point of dense bad-1 (the target for real pairs): +0.19 / +0.42. The grey-level fit takes the
+    other view's tone curve first; with a gain and offset alone it did not explain the views, census was kept,
+    and Tsukuba lost 1.12 / 1.29 points (docs/benchmarks.md)."""
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+    from ici_cli.simulate.radiometry import gamma
+
+    folder = shared_dataset("middlebury_v2") / "tsukuba"
+    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)  # PROVENANCE.md: d = value / 16
+    mask = read_image(folder / "nonocc.png", grayscale=True) > 0
+    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    params = MatchParameters(min_disparity=0, max_disparity=15)
+    base = bad1(match_pair(left, right, params).disparity, truth, mask)
+    result = match_pair(left, gamma(right, exponent), params)
+    assert result.radiometry.tone_curve and result.radiometry.corrected
+    assert abs(bad1(result.disparity, truth, mask) - base) <= 1.0
+
+
+@pytest.mark.shared_data
+def test_another_exposure_of_the_same_rig_is_matched_with_its_tone_curve():
+    """Motorcycle im0/im1E (Middlebury 2014: the right view under another exposure, PROVENANCE.md): with the
+    other view's tone curve fitted before its gain and offset, the corrected view is matched again and the dense
+    bad-1 is 4.15 % against 4.98 with census alone (docs/benchmarks.md); bounded here at 4.6 %."""
+    left, right, truth, mask = _motorcycle("im1E.png")
+    result = match_pair(left, right, MatchParameters(min_disparity=0, max_disparity=269))
+    assert result.radiometry.tone_curve and result.radiometry.corrected
+    assert bad1(result.disparity, truth, mask) <= 4.6
+
+
 @pytest.mark.slow
 @pytest.mark.shared_data
 @pytest.mark.parametrize("change", BETWEEN_VIEWS, ids=[c.name for c in BETWEEN_VIEWS])

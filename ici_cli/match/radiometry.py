@@ -18,6 +18,9 @@ is corrected by it and the pair matched again with AD-census, whichever cost the
 the eight real pairs of docs/benchmarks.md and under gradients, vignetting, gains, offsets and tone curves of
 the right view: every pair the rule matched again came out better (Cones 2.77 → 2.61 %; Tsukuba under a ±10 %
 gradient 5.52 → 3.45; Teddy under a 30 % vignetting, which the histograms send to census, 6.54 → 6.0).
+Two cameras' tone curves differ too (another exposure, another gamma): where a global monotone curve of the
+other view's grey levels, fitted at the same pixels, leaves clearly less than the gain and offset alone, the
+curve is applied first and the local gain and offset fitted on top.
 """
 
 from __future__ import annotations
@@ -54,6 +57,15 @@ FIT_SCALE, BLUR_STEP = 2, 4
 NEAR = 0.5
 #: the smallest fitted image (px, shorter side) and share of matched pixels worth fitting
 MIN_SIDE, MIN_MATCHED = 24, 0.05
+#: the other camera's tone curve (:func:`tone_curve`) is applied before the local gain and offset where the fit
+#: with it leaves at most this share of the residual the gain and offset leave alone. A gamma or another
+#: exposure's curve is no gain and offset: with it Tsukuba under a gamma of 0.7 / 1.4 moved by +0.19 / +0.42
+#: points of bad-1 instead of +1.12 / +1.29, Cones by −0.03 / +0.00 instead of +1.04 / +0.24, and Motorcycle
+#: im0/im1E (another exposure of the same rig) went 4.98 → 4.15 %. Under a lighting gradient the curve explains
+#: little more than the gain and offset, and taken there it cost up to 1.1 points (Cones under ±25 %)
+TONE_CURVE_SHARE = 0.8
+#: matched pixels a grey level of the other view needs for its own median in the tone curve
+TONE_CURVE_SAMPLES = 20
 
 
 @dataclass(frozen=True)
@@ -68,6 +80,8 @@ class GreyLevelFit:
     corrected: bool
     #: share of the pixels clipped (at 0 or 255 within CLIPPED) in the other view and not in the reference
     clipped: float = 0.0
+    #: whether the other view's grey levels went through a fitted tone curve before the local gain and offset
+    tone_curve: bool = False
 
     @property
     def worth_a_second_match(self) -> bool:
@@ -78,7 +92,7 @@ class GreyLevelFit:
         return {"residual_raw_levels": round(self.residual_raw, 3),
                 "residual_fitted_levels": round(self.residual_fitted, 3),
                 "texture_levels": round(self.texture, 3), "clipped_share": round(self.clipped, 4),
-                "matched_again_corrected": self.corrected}
+                "tone_curve": self.tone_curve, "matched_again_corrected": self.corrected}
 
 
 def _channels(image: np.ndarray) -> list[np.ndarray]:
@@ -128,38 +142,55 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
     # smoothed over the window (the fit is as smooth)
     weight_sum = np.maximum(blur(matched.astype(np.float32)), 1e-3)
     back = xx + blur(disparity) / weight_sum
-    seen_channels, fitted_channels, usable, fields = [], [], matched.copy(), []
-    for ref, oth in zip(_channels(small[0]), _channels(small[1])):
-        seen = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (seen > CLIPPED) & (seen < 255 - CLIPPED)
-        weight = use.astype(np.float32)
-        # first the gain alone over a window half as wide (vignetting and lighting change it by ±10 % over the
-        # fit's window near the corners, more than one gain per window can hold), then gain and offset
-        near = np.clip(blur(weight * ref, NEAR) / np.maximum(blur(weight * seen, NEAR), 1.0), 0.5, 2.0)
-        seen_raw, seen = seen, seen * near
-        total = np.maximum(blur(weight), 1e-3)
-        mean_ref, mean_oth = blur(weight * ref) / total, blur(weight * seen) / total
-        covariance = blur(weight * ref * seen) / total - mean_ref * mean_oth
-        variance = blur(weight * seen * seen) / total - mean_oth * mean_oth
-        # the regression's gain, drawn towards the ratio of the means where the window has little texture of
-        # its own (a gain of covariance / (variance + ridge) alone went to 0 there and flattened the view)
-        ratio = mean_ref / np.maximum(mean_oth, 1.0)
-        gain = np.clip((covariance + RIDGE * ratio) / (variance + RIDGE), 0.5, 2.0)
-        offset = mean_ref - gain * mean_oth
-        gain = gain * near
-        usable &= use
-        seen_channels.append(seen_raw)
-        fitted_channels.append(gain * seen_raw + offset)
-        # the fields in the other view's frame, at its full size
-        fields.append(tuple(cv2.resize(cv2.remap(f, back, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
-                                       (width, height), interpolation=cv2.INTER_LINEAR) for f in (gain, offset)))
-    if usable.sum() < 100:
-        return None
+    def local_fit(with_curve: bool):
+        """The local gain and offset fit, after the global tone curve where ``with_curve``."""
+        seen_channels, fitted_channels, usable, fields, curves = [], [], matched.copy(), [], []
+        for ref, oth in zip(_channels(small[0]), _channels(small[1])):
+            seen = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (seen > CLIPPED) & (seen < 255 - CLIPPED)
+            curve = tone_curve(seen[use], ref[use]) if with_curve else None
+            curves.append(curve)
+            if curve is not None:
+                seen = np.interp(seen, np.arange(256), curve).astype(np.float32)
+            weight = use.astype(np.float32)
+            # first the gain alone over a window half as wide (vignetting and lighting change it by ±10 % over the
+            # fit's window near the corners, more than one gain per window can hold), then gain and offset
+            near = np.clip(blur(weight * ref, NEAR) / np.maximum(blur(weight * seen, NEAR), 1.0), 0.5, 2.0)
+            seen_raw, seen = seen, seen * near
+            total = np.maximum(blur(weight), 1e-3)
+            mean_ref, mean_oth = blur(weight * ref) / total, blur(weight * seen) / total
+            covariance = blur(weight * ref * seen) / total - mean_ref * mean_oth
+            variance = blur(weight * seen * seen) / total - mean_oth * mean_oth
+            # the regression's gain, drawn towards the ratio of the means where the window has little texture of
+            # its own (a gain of covariance / (variance + ridge) alone went to 0 there and flattened the view)
+            ratio = mean_ref / np.maximum(mean_oth, 1.0)
+            gain = np.clip((covariance + RIDGE * ratio) / (variance + RIDGE), 0.5, 2.0)
+            offset = mean_ref - gain * mean_oth
+            gain = gain * near
+            usable &= use
+            raw = seen_raw if curve is None else cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR,
+                                                            borderMode=cv2.BORDER_REPLICATE)
+            seen_channels.append(raw)
+            fitted_channels.append(gain * seen_raw + offset)
+            # the fields in the other view's frame, at its full size
+            fields.append(tuple(cv2.resize(cv2.remap(f, back, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                                           (width, height), interpolation=cv2.INTER_LINEAR) for f in (gain, offset)))
+
+        return seen_channels, fitted_channels, usable, fields, curves
 
     def as_grey(channels):  # the residuals on the grey levels the texture is measured on (colour noise averages)
         return grey(channels[0] if len(channels) == 1 else np.stack(channels, axis=-1)).astype(np.float32)
 
     g = grey(small[0]).astype(np.float32)
+    seen_channels, fitted_channels, usable, fields, curves = local_fit(False)
+    if usable.sum() < 100:
+        return None
+    # the other camera's tone curve first, where it explains clearly more than the gain and offset alone
+    curved = local_fit(True)
+    if all(curve is not None for curve in curved[4]):
+        residual = float(np.median(np.abs(g - as_grey(fitted_channels))[usable]))
+        if float(np.median(np.abs(g - as_grey(curved[1]))[curved[2]])) <= TONE_CURVE_SHARE * residual:
+            seen_channels, fitted_channels, usable, fields, curves = curved
     texture = float(np.median(np.abs(g - cv2.GaussianBlur(g, (0, 0), 2.0))[matched]))
 
     def clipped(image):
@@ -169,7 +200,38 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
     fit = GreyLevelFit(residual_raw=float(np.median(np.abs(g - as_grey(seen_channels))[usable])),
                        residual_fitted=float(np.median(np.abs(g - as_grey(fitted_channels))[usable])),
                        texture=texture, corrected=False,
-                       clipped=max(0.0, float(np.mean(clipped(other)) - np.mean(clipped(reference)))))
-    corrected = [np.clip(a * channel + b, 0, 255).astype(np.float32)
-                 for channel, (a, b) in zip(_channels(other), fields)]
+                       clipped=max(0.0, float(np.mean(clipped(other)) - np.mean(clipped(reference)))),
+                       tone_curve=curves[0] is not None)
+    corrected = [np.clip(a * (channel if curve is None else np.interp(channel, np.arange(256), curve)) + b,
+                         0, 255).astype(np.float32)
+                 for channel, (a, b), curve in zip(_channels(other), fields, curves)]
     return fit, corrected[0] if len(corrected) == 1 else np.stack(corrected, axis=-1)
+
+
+def tone_curve(other: np.ndarray, reference: np.ndarray, *, least: int = TONE_CURVE_SAMPLES) -> np.ndarray | None:
+    """The reference's grey level for each of the other view's 256 levels, from the grey levels of matched pixel
+    pairs (1-D arrays, the 8-bit scale): the median of the reference's per level of the other's (robust to the
+    match's wrong pairs), interpolated across levels with fewer than ``least`` pairs and continued beyond the
+    levels seen along the slope of their last 8, made non-decreasing (a camera's response is monotone).
+    None where fewer than 8 levels have enough pairs."""
+    levels = np.clip(np.round(other), 0, 255).astype(np.int64)
+    counts = np.bincount(levels, minlength=256)
+    have = counts >= least
+    if have.sum() < 8:
+        return None
+    # one sort by (the other's level, the reference's value): each level's pairs in a run, in order, so that
+    # its median is the middle of its run
+    ordered = np.sort(levels * 512.0 + np.clip(reference, 0, 255))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    known = np.flatnonzero(have)
+    low, high = starts[known] + (counts[known] - 1) // 2, starts[known] + counts[known] // 2
+    medians = 0.5 * (ordered[low] + ordered[high]) - known * 512.0
+    curve = np.interp(np.arange(256), known, medians)
+    # beyond the levels seen: the nearest known slope's line (a gain), not a flat end
+    lo, hi = known[0], known[-1]
+    if hi - lo >= 8:
+        slope_lo = (curve[lo + 8] - curve[lo]) / 8
+        slope_hi = (curve[hi] - curve[hi - 8]) / 8
+        curve[:lo] = curve[lo] - slope_lo * (lo - np.arange(lo))
+        curve[hi + 1:] = curve[hi] + slope_hi * (np.arange(hi + 1, 256) - hi)
+    return np.maximum.accumulate(curve).astype(np.float32)
