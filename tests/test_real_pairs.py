@@ -28,6 +28,17 @@ def _teddy():
     return read_image(folder / "imL.png"), read_image(folder / "imR.png"), truth, nonocc
 
 
+def _tsukuba():
+    from ici_cli.io.images import read_image
+    from ici_cli.io.maps import read_map
+
+    folder = shared_dataset("middlebury_v2") / "tsukuba"
+    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)  # PROVENANCE.md: d = value / 16
+    mask = read_image(folder / "nonocc.png", grayscale=True) > 0
+    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    return left, right, truth, mask
+
+
 def _motorcycle(right="im1.png"):
     from ici_cli.io.images import read_image
     from ici_cli.io.maps import read_map
@@ -101,14 +112,9 @@ def test_a_mild_lighting_gradient_does_not_slip_past_the_choice_of_cost():
     histograms do see): the default stays within 1 point of dense bad-1 (the target for real pairs). The
     histograms keep AD-census, which the gradient cost 2.4 points; the grey-level fit after the match finds
     the gradient and the corrected view is matched again (+0.31, docs/benchmarks.md)."""
-    from ici_cli.io.images import read_image
-    from ici_cli.io.maps import read_map
     from ici_cli.simulate.radiometry import lighting_gradient
 
-    folder = shared_dataset("middlebury_v2") / "tsukuba"
-    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)  # PROVENANCE.md: d = value / 16
-    mask = read_image(folder / "nonocc.png", grayscale=True) > 0
-    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    left, right, truth, mask = _tsukuba()
     params = MatchParameters(min_disparity=0, max_disparity=15)
     base = bad1(match_pair(left, right, params).disparity, truth, mask)
     moved = bad1(match_pair(left, lighting_gradient(right, 0.2), params).disparity, truth, mask)
@@ -122,14 +128,9 @@ def test_another_cameras_tone_curve_is_fitted_before_the_second_match(exponent):
     within 1 point of dense bad-1 (the target for real pairs): +0.19 / +0.42. The grey-level fit takes the
     other view's tone curve first; with a gain and offset alone it did not explain the views, census was kept,
     and Tsukuba lost 1.12 / 1.29 points (docs/benchmarks.md)."""
-    from ici_cli.io.images import read_image
-    from ici_cli.io.maps import read_map
     from ici_cli.simulate.radiometry import gamma
 
-    folder = shared_dataset("middlebury_v2") / "tsukuba"
-    truth = read_map(folder / "groundtruth.png", format="middlebury", scale=16)  # PROVENANCE.md: d = value / 16
-    mask = read_image(folder / "nonocc.png", grayscale=True) > 0
-    left, right = read_image(folder / "imL.png"), read_image(folder / "imR.png")
+    left, right, truth, mask = _tsukuba()
     params = MatchParameters(min_disparity=0, max_disparity=15)
     base = bad1(match_pair(left, right, params).disparity, truth, mask)
     result = match_pair(left, gamma(right, exponent), params)
