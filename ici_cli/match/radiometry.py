@@ -142,21 +142,23 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
     # smoothed over the window (the fit is as smooth)
     weight_sum = np.maximum(blur(matched.astype(np.float32)), 1e-3)
     back = xx + blur(disparity) / weight_sum
+
     def local_fit(with_curve: bool):
-        """The local gain and offset fit, after the global tone curve where ``with_curve``."""
+        """The local gain and offset fit, after the global tone curve where ``with_curve``: per channel the other
+        view as the reference's pixels see it (raw), its fitted values, the pixels used, the fields (gain,
+        offset) in the other view's frame at full size and the curve (None without)."""
         seen_channels, fitted_channels, usable, fields, curves = [], [], matched.copy(), [], []
         for ref, oth in zip(_channels(small[0]), _channels(small[1])):
-            seen = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (seen > CLIPPED) & (seen < 255 - CLIPPED)
-            curve = tone_curve(seen[use], ref[use]) if with_curve else None
+            raw = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (raw > CLIPPED) & (raw < 255 - CLIPPED)
+            curve = tone_curve(raw[use], ref[use]) if with_curve else None
             curves.append(curve)
-            if curve is not None:
-                seen = np.interp(seen, np.arange(256), curve).astype(np.float32)
+            seen = raw if curve is None else np.interp(raw, np.arange(256), curve).astype(np.float32)
             weight = use.astype(np.float32)
             # first the gain alone over a window half as wide (vignetting and lighting change it by ±10 % over the
             # fit's window near the corners, more than one gain per window can hold), then gain and offset
             near = np.clip(blur(weight * ref, NEAR) / np.maximum(blur(weight * seen, NEAR), 1.0), 0.5, 2.0)
-            seen_raw, seen = seen, seen * near
+            toned, seen = seen, seen * near  # (toned: after the tone curve, before the near gain)
             total = np.maximum(blur(weight), 1e-3)
             mean_ref, mean_oth = blur(weight * ref) / total, blur(weight * seen) / total
             covariance = blur(weight * ref * seen) / total - mean_ref * mean_oth
@@ -168,10 +170,8 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
             offset = mean_ref - gain * mean_oth
             gain = gain * near
             usable &= use
-            raw = seen_raw if curve is None else cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR,
-                                                            borderMode=cv2.BORDER_REPLICATE)
             seen_channels.append(raw)
-            fitted_channels.append(gain * seen_raw + offset)
+            fitted_channels.append(gain * toned + offset)
             # the fields in the other view's frame, at its full size
             fields.append(tuple(cv2.resize(cv2.remap(f, back, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
                                            (width, height), interpolation=cv2.INTER_LINEAR) for f in (gain, offset)))
