@@ -95,6 +95,12 @@ class GreyLevelFit:
                 "tone_curve": self.tone_curve, "matched_again_corrected": self.corrected}
 
 
+def _toned(values: np.ndarray, curve: np.ndarray | None) -> np.ndarray:
+    """Grey levels through a :func:`tone_curve` (256 values, one per level; linear between them); as they are
+    without one."""
+    return values if curve is None else np.interp(values, np.arange(256), curve).astype(np.float32)
+
+
 def _channels(image: np.ndarray) -> list[np.ndarray]:
     image = np.asarray(image, np.float32)
     return [image] if image.ndim == 2 else [np.ascontiguousarray(image[..., c]) for c in range(image.shape[2])]
@@ -153,7 +159,7 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
             use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (raw > CLIPPED) & (raw < 255 - CLIPPED)
             curve = tone_curve(raw[use], ref[use]) if with_curve else None
             curves.append(curve)
-            seen = raw if curve is None else np.interp(raw, np.arange(256), curve).astype(np.float32)
+            seen = _toned(raw, curve)
             weight = use.astype(np.float32)
             # first the gain alone over a window half as wide (vignetting and lighting change it by ±10 % over the
             # fit's window near the corners, more than one gain per window can hold), then gain and offset
@@ -187,9 +193,10 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
         return None
     # the other camera's tone curve first, where it explains clearly more than the gain and offset alone
     curved = local_fit(True)
-    if all(curve is not None for curve in curved[4]):
+    _, curved_fitted, curved_usable, _, curved_curves = curved
+    if all(curve is not None for curve in curved_curves):
         residual = float(np.median(np.abs(g - as_grey(fitted_channels))[usable]))
-        if float(np.median(np.abs(g - as_grey(curved[1]))[curved[2]])) <= TONE_CURVE_SHARE * residual:
+        if float(np.median(np.abs(g - as_grey(curved_fitted))[curved_usable])) <= TONE_CURVE_SHARE * residual:
             seen_channels, fitted_channels, usable, fields, curves = curved
     texture = float(np.median(np.abs(g - cv2.GaussianBlur(g, (0, 0), 2.0))[matched]))
 
@@ -202,8 +209,7 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
                        texture=texture, corrected=False,
                        clipped=max(0.0, float(np.mean(clipped(other)) - np.mean(clipped(reference)))),
                        tone_curve=curves[0] is not None)
-    corrected = [np.clip(a * (channel if curve is None else np.interp(channel, np.arange(256), curve)) + b,
-                         0, 255).astype(np.float32)
+    corrected = [np.clip(a * _toned(channel, curve) + b, 0, 255).astype(np.float32)
                  for channel, (a, b), curve in zip(_channels(other), fields, curves)]
     return fit, corrected[0] if len(corrected) == 1 else np.stack(corrected, axis=-1)
 

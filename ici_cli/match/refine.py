@@ -160,7 +160,8 @@ def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     # a mismatch whose own (unchecked) disparity lies within its neighbours' keeps it: the matcher's estimate,
     # sub-pixel, where it agrees with the surface around it (a value taken from a neighbour is whole pixels
     # off wherever the surface is slanted)
-    highest = np.max(np.where(np.isfinite([left, right, up, down]), [left, right, up, down], -np.inf), axis=0)
+    around = np.stack([left, right, up, down])
+    highest = np.where(np.isfinite(around), around, -np.inf).max(axis=0)
     with np.errstate(invalid="ignore"):
         mismatch = np.where((disparity >= lowest) & (disparity <= highest), disparity, second)
     filled = np.where(valid, d, np.where(occluded & np.isfinite(side), side, mismatch))
@@ -168,8 +169,8 @@ def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     if empty.any():  # rows still holding a pixel no valid pixel lies in line with: the nearest whole row's
         good = np.flatnonzero(~empty)
         nearest = good[np.clip(np.searchsorted(good, np.arange(h)), 0, good.size - 1)]
-        missing = ~np.isfinite(filled)
-        filled[missing] = filled[nearest[:, None].repeat(w, 1)[missing], np.nonzero(missing)[1]]
+        rows, columns = np.nonzero(~np.isfinite(filled))
+        filled[rows, columns] = filled[nearest[rows], columns]
     return filled.astype(np.float32)
 
 
