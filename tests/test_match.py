@@ -320,3 +320,7 @@ def test_filling_reaches_rows_and_columns_without_a_valid_pixel():
     filled = fill_holes(disparity, valid)
     assert np.all(filled == 8.0)
     assert np.isnan(fill_holes(disparity, np.zeros_like(valid))).all()
+    # nothing to fill: every value as it was, in a map of its own (the caller may write into either)
+    everywhere = fill_holes(disparity, np.ones_like(valid))
+    assert np.array_equal(everywhere, disparity) and everywhere.dtype == np.float32
+    assert not np.shares_memory(everywhere, disparity)

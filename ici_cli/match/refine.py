@@ -142,6 +142,8 @@ def fill_holes(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
     h, w = disparity.shape
     if not valid.any():
         return np.full((h, w), np.nan, np.float32)
+    if valid.all():  # nothing to fill (a line-scan strip's coarse match, mostly): not four scans for nothing
+        return np.array(disparity, np.float32)
     d = np.where(valid, disparity, np.inf).astype(np.float32)
     left = _nearest_valid(d, valid)
     right = _nearest_valid(d[:, ::-1], valid[:, ::-1])[:, ::-1]
