@@ -196,39 +196,42 @@ _POLE = np.sqrt(3.0) - 2.0
 _PREFILTER = (np.sqrt(3.0) * _POLE ** np.abs(np.arange(-7, 8))).astype(np.float32)
 
 
-def _spline_rows(image: np.ndarray) -> tuple[np.ndarray, ...]:
+def _spline_rows(image: np.ndarray) -> np.ndarray:
     """The cubic B-spline of every row (so that it interpolates the samples) as the four polynomial
-    coefficients a0…a3 of each interval [x, x + 1): value(x + t) = a0 + a1·t + a2·t² + a3·t³.
+    coefficients a0…a3 of each interval [x, x + 1): value(x + t) = a0 + a1·t + a2·t² + a3·t³, (H, W, 4).
 
-    One column is replicated on the left and two on the right before the intervals are formed, and each
-    coefficient image is flattened row-major (W + 3 − 3 = W intervals per row, one index per pixel): sampling
-    is then one look-up per coefficient and a Horner step, instead of four taps weighted by four cubics.
+    One column is replicated on the left and two on the right before the intervals are formed (W + 3 − 3 = W
+    intervals per row, one per pixel), and the four coefficients of an interval lie side by side: sampling is
+    then one look-up of four values and a Horner step, instead of four taps weighted by four cubics.
     """
     import cv2
 
     coefficients = _spline_coefficients(image)
     # the uniform cubic B-spline's basis matrix applied to the taps x − 1 … x + 2, each row of it one 4-tap
     # filter (OpenCV's, in one pass each instead of NumPy's temporaries; replicated edges)
-    return tuple(cv2.filter2D(coefficients, -1, tap[None, :], anchor=(1, 0),
-                              borderType=cv2.BORDER_REPLICATE).reshape(-1) for tap in _BASIS)
+    return cv2.merge([cv2.filter2D(coefficients, -1, tap[None, :], anchor=(1, 0), borderType=cv2.BORDER_REPLICATE)
+                      for tap in _BASIS])
 
 
 #: the four polynomial coefficients of an interval from the spline coefficients at x − 1, x, x + 1, x + 2
 _BASIS = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], np.float32) / np.float32(6)
 
 
-def _spline_sample(spline: tuple[np.ndarray, ...], row_starts: np.ndarray, x: np.ndarray, width: int, *,
-                   slopes: bool = True):
-    """Values and x-derivatives (None unless ``slopes``) of an image (``_spline_rows``) at columns ``x`` (H, W)
-    of each row.
+def _spline_sample(spline: np.ndarray, rows: np.ndarray, x: np.ndarray, width: int, *, slopes: bool = True):
+    """Values and x-derivatives (None unless ``slopes``) of an image (``_spline_rows``, (H, W, 4)) at columns
+    ``x`` (H, W) of each row; ``rows`` (H, W) float32: each pixel's row index, 0 … H − 1.
 
     Cubic B-spline interpolation: its error on textured images is a fraction of a cubic convolution's
     (Keys or OpenCV's remap), whose fraction-dependent blur would pull sub-pixel shifts towards whole
     pixels. Columns outside 0..W−1 take the nearest edge's interval (extrapolated)."""
-    x0 = np.clip(np.floor(x), 0, width - 1)
+    import cv2
+
+    x0 = np.floor(x)
+    np.clip(x0, 0, width - 1, out=x0)
     t = x - x0
-    index = row_starts + x0.astype(np.intp)  # (NumPy's take converts any other index type first)
-    a0, a1, a2, a3 = (np.take(a, index) for a in spline)
+    # the four coefficients of each pixel's interval gathered by OpenCV's nearest-neighbour remap at whole
+    # columns (exact), a quarter of the time of four NumPy takes and their flat indices
+    a0, a1, a2, a3 = cv2.split(cv2.remap(spline, x0, rows, cv2.INTER_NEAREST))
     value = a3 * t
     value += a2
     value *= t
@@ -393,7 +396,6 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     h, w = disparity.shape
     ref = reference
     splines = [_spline_rows(o) for o in others]
-    row_starts = (np.arange(h, dtype=np.intp) * w)[:, None]
     # a view whose every possible sample lies inside the image needs no mask (most tiles of a long capture)
     reach = [(first_column - max(low * b, high * b), first_column + w - 1 - min(low * b, high * b))
              for b in baselines]
@@ -414,6 +416,8 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
     reference_slope = _spline_slope(ref)
     rows = max(1, BLOCK_PIXELS // max(w, 1))
     blocks = [slice(r0, min(h, r0 + rows)) for r0 in range(0, h, rows)]
+    # each pixel's row within its block, where the views' splines are sampled
+    row_index = np.repeat(np.arange(min(rows, h), dtype=np.float32)[:, None], w, axis=1)
     # the last pass only judges the fits of the pixels that choose, so it samples only the blocks of rows that
     # hold one of them or lie within the fit window's support (4σ in OpenCV) of one
     reach_rows = int(np.ceil(4 * FIT_SIGMA)) + 1
@@ -434,7 +438,8 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 continue
             for k, b in enumerate(baselines):
                 x = local - d[block] * np.float32(b)  # the view's column, in this tile
-                value, slope = _spline_sample(splines[k], row_starts[block], x, w, slopes=not last)
+                value, slope = _spline_sample(splines[k][block], row_index[: block.stop - block.start], x, w,
+                                              slopes=not last)
                 r = value
                 r -= ref[block]
                 bb, br, rr, n, slopes = (total[block] for total in totals[side_of[k]])
