@@ -267,8 +267,10 @@ def _spline_slope(image: np.ndarray) -> np.ndarray:
 #: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile)
 TILE_PIXELS = 1 << 17
 #: pixels per block of rows in which a tile's views are sampled and summed: the dozen float32 temporaries of a
-#: view's samples then stay in the core's own cache (a tile at once is 2.2× slower, bound by the shared cache)
-BLOCK_PIXELS = 1 << 14
+#: view's samples then stay near the core (a tile at once is 2.2× slower, bound by the shared cache), and the two
+#: dozen NumPy and OpenCV calls per view and block cost little against their work (a 2500-trigger strip's
+#: refinement 0.51 s with blocks of 16k pixels, 0.47–0.48 s with 32k or 48k, 0.57 s with 8k; the same result)
+BLOCK_PIXELS = 1 << 15
 
 
 def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[float], disparity: np.ndarray,
