@@ -33,10 +33,12 @@ from ici_cli.match.validity import BIT, Masks, invalidating, mask_costs, mask_re
 
 log = logging.getLogger(__name__)
 
-#: volume cells per block of rows of the coarse cost (its sums, 2 bytes a cell per side, stay in the core's cache)
-VOLUME_BLOCK_CELLS = 1 << 18
-#: pixels per band of rows whose census words the coarse cost computes at a time (with the window's context rows)
-CENSUS_BAND_PIXELS = 1 << 18
+#: volume cells per block of rows of the coarse cost (its sums, 2 bytes a cell per side, stay near the core), and
+#: pixels per band of rows whose census words it computes at a time (with the window's context rows): a
+#: 2500-trigger strip's coarse volume 0.276 s with 2^18 of each, 0.241–0.244 s with 2^19 (fewer calls and context
+#: rows; a band's words, 8 bytes per pixel and image, then lie in the shared cache), 0.234 s with 2^20
+VOLUME_BLOCK_CELLS = 1 << 19
+CENSUS_BAND_PIXELS = 1 << 19
 #: bytes per volume cell while matching: costs (1) + sum (2) + column sums (2), see sgm.aggregate
 BYTES_PER_CELL = 5
 
