@@ -87,6 +87,42 @@ def test_slanted_plane_is_recovered_without_pixel_locking():
     assert abs(np.corrcoef(error.ravel(), fraction.ravel())[0, 1]) < 0.2
 
 
+def test_rows_remapped_in_pieces_are_those_of_one_remap(monkeypatch):
+    """The view weights sample whole rows through OpenCV's remap, which takes images under 32767 px a side: in
+    pieces of a few hundred columns (here; 16k in use) the values are those of one call, at the image's edges
+    and beyond them too."""
+    import cv2
+
+    from ici_cli.match import coarse_to_fine
+
+    rng = np.random.default_rng(5)
+    image = rng.uniform(0, 255, (6, 3000)).astype(np.float32)
+    x = rng.uniform(-6, 3006, (6, 2500)).astype(np.float32)
+    x[:, :300] = np.sort(x[:, :300])  # a piece within the image's first columns, another beyond its edges
+    rows = np.repeat(np.arange(6, dtype=np.float32)[:, None], 2500, axis=1)
+    monkeypatch.setattr(coarse_to_fine, "REMAP_COLUMNS", 256)
+    for interpolation in (cv2.INTER_NEAREST, cv2.INTER_CUBIC):
+        whole = cv2.remap(image, x, rows, interpolation, borderMode=cv2.BORDER_REPLICATE)
+        assert np.array_equal(coarse_to_fine._remap_rows(image, x, rows, interpolation), whole)
+
+
+def test_refinement_of_an_image_a_few_rows_high_and_very_wide():
+    """3 rows × 40 000 columns (a stack of a few sensor columns, matched along its triggers): the refinement's
+    tiles stay under OpenCV's 32767 px limit of the remap that samples the views (one tile of all columns made
+    it fail), and the known disparity of 1 px is reached from a start 0.3 px off."""
+    from ici_cli.match.coarse_to_fine import refine
+
+    h, w, pad = 3, 40_000, 8
+    texture = _texture((h, w + 2 * pad), seed=3)
+    reference = texture[:, pad: pad + w]
+    baselines = [-2.0, -1.0, 1.0, 2.0]
+    # view b at x shows the reference pixel x + 1·b: it sees the reference pixel x at x − d·b with d = 1
+    others = [texture[:, pad + int(b): pad + int(b) + w] for b in baselines]
+    start = np.full((h, w), 0.7, np.float32)
+    refined = refine(reference, others, baselines, start, low=-3.0, high=3.0)
+    assert np.median(np.abs(refined[:, 16:-16] - 1.0)) < 0.01
+
+
 @pytest.mark.parametrize("baseline", [2.0, -1.0])
 def test_one_view_coarse_to_fine_refines_beyond_its_coarse_grid(baseline):
     """One view of baseline 2 (or −1) searched coarse to fine: the coarse grid is 0.5 (1) px apart and the

@@ -264,8 +264,10 @@ def _spline_slope(image: np.ndarray) -> np.ndarray:
                         borderType=cv2.BORDER_REPLICATE)
 
 
-#: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile)
+#: pixels per tile of the refinement (each tile in one thread, its windows summed over the whole tile), and the
+#: widest tile in columns
 TILE_PIXELS = 1 << 17
+TILE_COLUMNS = 1 << 13
 #: pixels per block of rows in which a tile's views are sampled and summed: the dozen float32 temporaries of a
 #: view's samples then stay near the core (a tile at once is 2.2× slower, bound by the shared cache), and the two
 #: dozen NumPy and OpenCV calls per view and block cost little against their work (a 2500-trigger strip's
@@ -321,7 +323,9 @@ def refine(reference: np.ndarray, others: list[np.ndarray], baselines: list[floa
     # a tile's margin holds the largest shift, the spline's taps and prefilter and the window's support
     margin = (int(np.ceil(max(abs(low), abs(high)) * widest)) + 3 + _PREFILTER.size // 2
               + int(np.ceil(3 * window_sigma)))
-    width = max(64, TILE_PIXELS // max(h, 1))
+    # at most TILE_COLUMNS wide: OpenCV's remap, which samples the views, takes images under 32767 px a side (a
+    # stack only a few rows high would otherwise make one tile of all its columns)
+    width = min(max(64, TILE_PIXELS // max(h, 1)), TILE_COLUMNS)
     tiles = [(x0, min(x0 + width, w)) for x0 in range(0, w, width)]
     out = np.empty((h, w), np.float32)
 
@@ -376,9 +380,9 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
     for other, b in zip(others, baselines):
         view, textured = normalised(other[rows], normalise_sigma, along_rows=True, textured=True)
         x = xs - d * np.float32(b)
-        seen = keep & (x >= 2) & (x <= w - 3) & cv2.remap(textured.astype(np.uint8), x, ys, cv2.INTER_NEAREST,
-                                                          borderMode=cv2.BORDER_REPLICATE).astype(bool)
-        sample = cv2.remap(view, x, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        seen = keep & (x >= 2) & (x <= w - 3) & _remap_rows(textured.astype(np.uint8), x, ys,
+                                                            cv2.INTER_NEAREST).astype(bool)
+        sample = _remap_rows(view, x, ys, cv2.INTER_CUBIC)
         spreads.append(float(np.median(np.abs(sample - ref)[seen])) if seen.sum() > 100 else np.nan)
     finite = [s for s in spreads if np.isfinite(s) and s > 0]
     if not finite:
@@ -386,6 +390,31 @@ def view_weights(reference: np.ndarray, others: list[np.ndarray], baselines: lis
     cleanest = min(finite)
     return [1.0 if not np.isfinite(s) or s <= VIEW_NOISE_TOLERANCE * cleanest
             else float((VIEW_NOISE_TOLERANCE * cleanest / s) ** 4) for s in spreads]
+
+
+#: output columns per call of OpenCV's remap in :func:`_remap_rows` (it takes images under 32767 px a side)
+REMAP_COLUMNS = 1 << 14
+
+
+def _remap_rows(image: np.ndarray, x: np.ndarray, rows: np.ndarray, interpolation: int) -> np.ndarray:
+    """OpenCV's remap of ``image`` (R, W) at columns ``x`` (R, M) of rows ``rows`` (R, M; each output row reads
+    one row of the image), edges replicated, in pieces of REMAP_COLUMNS output columns, each from the image's
+    columns its samples and their taps reach: the same values as one remap, for rows of any length."""
+    import cv2
+
+    width = image.shape[1]
+    if x.shape[1] <= REMAP_COLUMNS and width < 32767:
+        return cv2.remap(image, x, rows, interpolation, borderMode=cv2.BORDER_REPLICATE)
+    out = np.empty(x.shape, image.dtype)
+    for c0 in range(0, x.shape[1], REMAP_COLUMNS):
+        part = x[:, c0: c0 + REMAP_COLUMNS]
+        # a cubic's taps reach floor(x) − 1 … floor(x) + 2; the piece's own edges are the image's where it has them
+        lo = int(np.clip(np.floor(part.min()) - 3, 0, width - 1))
+        hi = int(np.clip(np.ceil(part.max()) + 4, lo + 1, width))
+        out[:, c0: c0 + part.shape[1]] = cv2.remap(np.ascontiguousarray(image[:, lo:hi]), part - np.float32(lo),
+                                                    rows[:, c0: c0 + part.shape[1]], interpolation,
+                                                    borderMode=cv2.BORDER_REPLICATE)
+    return out
 
 
 def _refine_tile(reference, others, baselines, disparity, *, sides, first_column, image_width, low, high,
