@@ -102,6 +102,15 @@ class _Sweep:
         self.p1 = np.uint8(p1)
         # NumPy's minimum against a scalar skips its SIMD loop (10× slower here): use a full array
         self.p2 = np.full(self.state.shape, p2, np.uint8)
+        # the paths of each whole shift, moved together: a slice where they are evenly spaced (the forward and the
+        # backward walk's path of one shift are), else their indices
+        self.moves = []
+        for shift in sorted(set(self.shifts) - {0}):
+            paths = [k for k, v in enumerate(self.shifts) if v == shift]
+            steps = set(np.diff(paths).tolist())
+            which = slice(paths[0], paths[-1] + 1, steps.pop()) if len(steps) == 1 else \
+                (slice(paths[0], paths[0] + 1) if len(paths) == 1 else paths)
+            self.moves.append((shift, which))
 
     def step(self, costs: tuple[np.ndarray, np.ndarray], p2: np.ndarray | None) -> np.ndarray:
         """Advance every path by one step; returns the (n, D, N) path costs of this step (uint8).
@@ -125,13 +134,13 @@ class _Sweep:
     def advance(self) -> None:
         """Move each path's state by its shift: the predecessor of pixel i next step is pixel i − shift."""
         state = self.state
-        for k, shift in enumerate(self.shifts):
+        for shift, which in self.moves:
             if shift > 0:
-                state[k, :, shift:] = state[k, :, :-shift]
-                state[k, :, :shift] = 0
-            elif shift < 0:
-                state[k, :, :shift] = state[k, :, -shift:]
-                state[k, :, shift:] = 0
+                state[which, :, shift:] = state[which, :, :-shift]
+                state[which, :, :shift] = 0
+            else:
+                state[which, :, :shift] = state[which, :, -shift:]
+                state[which, :, shift:] = 0
 
 
 _BLOCK = 64  # columns transposed at a time for the column sweeps
@@ -191,9 +200,11 @@ def _both_ways(slice_at, sums: np.ndarray, shifts, labels: int, length: int, pen
     n = len(shifts)
     count = len(sums)
     sweep = _Sweep(tuple(shifts) + tuple(shifts), labels, length, penalties.p1, penalties.p2)
+    # each step's P2 of both walks side by side, laid out once (a concatenation per step cost a call and a copy)
+    both = None if p2[0] is None else np.concatenate([p2[0], p2[1][::-1]], axis=1)
     for i in range(count):
         forward, backward = i, count - 1 - i
-        penalty = None if p2[0] is None else np.concatenate([p2[0][forward], p2[1][backward]])
+        penalty = None if both is None else both[i]
         state = sweep.step((slice_at(0, forward), slice_at(1, backward)), penalty)
         sums[forward] += state[0] if n == 1 else state[:n].sum(axis=0, dtype=np.int16)
         sums[backward] += state[n] if n == 1 else state[n:].sum(axis=0, dtype=np.int16)
