@@ -259,7 +259,7 @@ class PairCost:
             hamming = np.ascontiguousarray(block[:, ref_cols])
         if self.ad_lut is None:  # OpenCV's table look-up: 1.7× NumPy's indexing and copy
             target = out[:, ref_cols]
-            if target.strides[1] == target.itemsize:  # a plane of its own (OpenCV writes rows with gaps)
+            if target.strides[1] == target.itemsize:  # OpenCV writes into rows apart in memory, as here
                 cv2.LUT(hamming, self.census_lut, dst=target)
             else:  # a plane of a volume whose labels are interleaved
                 target[:] = cv2.LUT(hamming, self.census_lut)

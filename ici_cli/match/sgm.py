@@ -102,15 +102,13 @@ class _Sweep:
         self.p1 = np.uint8(p1)
         # NumPy's minimum against a scalar skips its SIMD loop (10× slower here): use a full array
         self.p2 = np.full(self.state.shape, p2, np.uint8)
-        # the paths of each whole shift, moved together: a slice where they are evenly spaced (the forward and the
-        # backward walk's path of one shift are), else their indices
+        # the paths of each whole shift, moved together: one strided slice where they are evenly spaced (the
+        # forward and the backward walk's path of a shift are), else their indices
         self.moves = []
         for shift in sorted(set(self.shifts) - {0}):
             paths = [k for k, v in enumerate(self.shifts) if v == shift]
-            steps = set(np.diff(paths).tolist())
-            which = slice(paths[0], paths[-1] + 1, steps.pop()) if len(steps) == 1 else \
-                (slice(paths[0], paths[0] + 1) if len(paths) == 1 else paths)
-            self.moves.append((shift, which))
+            gaps = set(np.diff(paths).tolist())
+            self.moves.append((shift, slice(paths[0], paths[-1] + 1, gaps.pop()) if len(gaps) == 1 else paths))
 
     def step(self, costs: tuple[np.ndarray, np.ndarray], p2: np.ndarray | None) -> np.ndarray:
         """Advance every path by one step; returns the (n, D, N) path costs of this step (uint8).
