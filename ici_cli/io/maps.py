@@ -74,7 +74,7 @@ def read_map(path: Path | str, *, format: str | None = None, scale: float | None
     if format is None:
         format = {".tif": "tiff", ".tiff": "tiff", ".pfm": "pfm"}.get(suffix, "png")
     if format == "tiff":
-        array = read_tiff(path).astype(np.float32)
+        array = read_tiff(path).astype(np.float32, copy=False)  # a float32 map as read, not copied
     elif format == "pfm":
         array = read_pfm(path)
     elif format in ("middlebury", "kitti", "png"):
