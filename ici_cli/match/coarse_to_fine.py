@@ -444,7 +444,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
 
     # the views seen at each pixel, summed over a window: where every view sees its every sample (most tiles
     # of a long capture) the count is the same everywhere and its window sum is the count itself
-    def seen(n, sigma=window_sigma):
+    def counted(n, sigma=window_sigma):
         return np.maximum(n if all(whole) else blur(n, sigma), np.float32(1e-3))
 
     best = d.copy()
@@ -509,7 +509,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
         # side is occluded): the window of the Gauss-Newton steps straddles depth edges and pulls the pixels
         # next to them towards the other surface, where the start (the regularised coarse match) fits better
         if judge:
-            fits = [blur(rr, FIT_SIGMA) / seen(n, FIT_SIGMA) for _, _, rr, n, _ in totals]
+            fits = [blur(rr, FIT_SIGMA) / counted(n, FIT_SIGMA) for _, _, rr, n, _ in totals]
             fit = np.minimum.reduce(fits) if len(fits) > 1 else fits[0]
             if best_fit is None:
                 best_fit = fit
@@ -519,7 +519,7 @@ def _refine_tile(reference, others, baselines, disparity, *, sides, first_column
                 best_fit = np.where(better, fit, best_fit)
         if last:
             break
-        sums = [(blur(jj), blur(jr), blur(rr) / seen(n)) for jj, jr, rr, n, _ in totals]
+        sums = [(blur(jj), blur(jr), blur(rr) / counted(n)) for jj, jr, rr, n, _ in totals]
         jj, jr, _ = sums[0]
         if len(sums) == 2:
             (jj1, jr1, rr1), (jj2, jr2, rr2) = sums

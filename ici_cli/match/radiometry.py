@@ -149,14 +149,20 @@ def fit_grey_levels(reference: np.ndarray, other: np.ndarray, disparity: np.ndar
     weight_sum = np.maximum(blur(matched.astype(np.float32)), 1e-3)
     back = xx + blur(disparity) / weight_sum
 
+    # per channel: the reference, the other view as the reference's pixels see it (raw) and the pixels neither
+    # clips, the same for the fits with and without the tone curve
+    sampled = []
+    for ref, oth in zip(_channels(small[0]), _channels(small[1])):
+        raw = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        sampled.append((ref, raw, matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (raw > CLIPPED)
+                        & (raw < 255 - CLIPPED)))
+
     def local_fit(with_curve: bool):
         """The local gain and offset fit, after the global tone curve where ``with_curve``: per channel the other
         view as the reference's pixels see it (raw), its fitted values, the pixels used, the fields (gain,
         offset) in the other view's frame at full size and the curve (None without)."""
         seen_channels, fitted_channels, usable, fields, curves = [], [], matched.copy(), [], []
-        for ref, oth in zip(_channels(small[0]), _channels(small[1])):
-            raw = cv2.remap(oth, xx - disparity, yy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            use = matched & (ref > CLIPPED) & (ref < 255 - CLIPPED) & (raw > CLIPPED) & (raw < 255 - CLIPPED)
+        for ref, raw, use in sampled:
             curve = tone_curve(raw[use], ref[use]) if with_curve else None
             curves.append(curve)
             seen = _toned(raw, curve)
